@@ -1,0 +1,64 @@
+"""Unicycle kinematics and the classic RK4 integrator.
+
+Notation
+--------
+x : state (3,) = [px, py, theta] in m, m, rad
+u : control (2,) = [v, omega] in m/s, rad/s
+dt : integration step in s
+
+Every function takes an :class:`~vhmpc_jax.ops.Ops` so the same code builds CasADi
+expressions for IPOPT and evaluates NumPy (or JAX) arrays for the plant.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from vhmpc_jax.ops import NUMPY, Ops
+
+Dynamics = Callable[[Ops, Any, Any], Any]
+
+
+def unicycle(ops: Ops, x: Any, u: Any) -> Any:
+    """Time derivative of the state, (3,): [v cos θ, v sin θ, ω]."""
+    return ops.stack([u[0] * ops.cos(x[2]), u[0] * ops.sin(x[2]), u[1]])
+
+
+def rk4_step(ops: Ops, x: Any, u: Any, dt: Any, f: Dynamics = unicycle) -> Any:
+    """One classic Runge-Kutta step of ``x' = f(x, u)`` over ``dt`` with ``u`` held."""
+    k1 = f(ops, x, u)
+    k2 = f(ops, x + (dt / 2) * k1, u)
+    k3 = f(ops, x + (dt / 2) * k2, u)
+    k4 = f(ops, x + dt * k3, u)
+    return x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def integrate(x: np.ndarray, u: np.ndarray, duration: float, max_step: float) -> np.ndarray:
+    """Plant: hold ``u`` for ``duration`` seconds, in RK4 steps no longer than ``max_step``.
+
+    Returns the state (3,) after ``duration``. In the fixed plant mode ``duration`` equals
+    the MPC period, so the plant and the prediction model agree exactly.
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if duration <= 0.0:
+        return x.copy()
+    steps = max(1, int(np.ceil(duration / max_step - 1e-9)))
+    dt = duration / steps
+    for _ in range(steps):
+        x = rk4_step(NUMPY, x, u, dt)
+    return x
+
+
+def unicycle_exact(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+    """Closed-form unicycle motion under constant (v, ω) for ``t`` seconds (tests, checks)."""
+    px, py, th = (float(c) for c in x)
+    v, w = (float(c) for c in u)
+    if abs(w) < 1e-12:
+        return np.array([px + v * t * np.cos(th), py + v * t * np.sin(th), th])
+    th1 = th + w * t
+    return np.array(
+        [px + v / w * (np.sin(th1) - np.sin(th)), py - v / w * (np.cos(th1) - np.cos(th)), th1]
+    )

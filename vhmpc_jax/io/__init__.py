@@ -1,0 +1,1 @@
+"""Files: run results (JSON/CSV) and figures. The only modules that write to disk."""

@@ -1,0 +1,1 @@
+"""Closed loops: the IPOPT reference (``reference``) and, later, the batched JAX loop."""

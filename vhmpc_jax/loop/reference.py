@@ -1,0 +1,258 @@
+"""The closed loop around the IPOPT reference controller.
+
+Notation
+--------
+x_t : plant state (3,) at simulated time t, s
+u_t : command (2,) applied to the plant
+N_t : horizon of the solve made at t (Algorithm 1 or fixed)
+T   : MPC period, s
+
+Plant modes
+-----------
+``fixed``    : each solve is followed by T seconds of plant motion under its first control
+               (the plant and the prediction model are the same RK4 step).
+``realtime`` : the paper's free-running loop: while a solve runs (its measured wall time
+               τ), the plant moves under the *previous* command; then the new command
+               takes over. Simulated time advances by τ per solve, so num_solves / time is
+               the solve rate the paper reports in Table 1.
+
+A run ends when ‖x − goal‖ ≤ goal_tolerance (reached), when the robot disc overlaps an
+obstacle by more than collision_tolerance (collided), or at the time limit (timed out).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from vhmpc_jax import metrics
+from vhmpc_jax.config import RobotConfig, Scenario, check_compatible
+from vhmpc_jax.dynamics import integrate
+from vhmpc_jax.horizon import Plan, cold_start, expanded_horizon, select_horizon, warm_start
+from vhmpc_jax.obstacles import distances
+from vhmpc_jax.problem import SolveStatus, goal_error
+from vhmpc_jax.solvers.ipopt import IpoptMPC
+
+Mode = Literal["fixed", "realtime"]
+
+# The released code re-solves from a goal-repeated guess when IPOPT returns u_0 ≈ 0 while
+# the robot is farther than this from the goal (a stalled local optimum).
+STALL_GOAL_DISTANCE = 0.2
+STALL_CONTROL = 1e-9
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Which controller to run: a fixed horizon or Algorithm 1 (``horizon=None``)."""
+
+    horizon: int | None = None
+    cbf: bool = False
+    mode: Mode = "fixed"
+
+    @property
+    def label(self) -> str:
+        name = "N vary" if self.horizon is None else f"N = {self.horizon}"
+        return name + (" (barrier)" if self.cbf else "")
+
+    @property
+    def slug(self) -> str:
+        name = "var" if self.horizon is None else f"N{self.horizon}"
+        return name + ("_cbf" if self.cbf else "")
+
+
+@dataclass
+class Episode:
+    """Everything one closed-loop run recorded; one row per solve, plus the final state."""
+
+    scenario: Scenario
+    robot: RobotConfig
+    spec: ControllerSpec
+    t: np.ndarray  # (M,) s, time of each solve
+    x: np.ndarray  # (M, 3) state at each solve
+    u: np.ndarray  # (M, 2) command computed by each solve
+    horizon: np.ndarray  # (M,) horizon of each solve
+    solve_ms: np.ndarray  # (M,) wall time of each controller step, ms
+    status: np.ndarray  # (M,) SolveStatus codes
+    ipopt_status: list[str]  # (M,) IPOPT's return status of the last call of each step
+    x_final: np.ndarray  # (3,) state when the run ended
+    t_final: float
+    reached_goal: bool
+    collided: bool
+    timed_out: bool
+    solver_builds: int = 0
+    build_s: float = 0.0
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def points(self) -> np.ndarray:
+        """Recorded positions (M+1, 2): every solve's state and the final state."""
+        return np.concatenate([self.x[:, :2], self.x_final[None, :2]])
+
+
+def reachable_horizons(robot: RobotConfig, scenario: Scenario, spec: ControllerSpec) -> list[int]:
+    """Every horizon the controller can ask for on this scenario (built before the run)."""
+    if spec.horizon is not None:
+        return [spec.horizon]
+    out = {robot.horizon_min}
+    for ob in scenario.obstacles:
+        out.add(max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max)))
+    return sorted(out)
+
+
+def mpc_step(
+    solver: IpoptMPC, x: np.ndarray, goal: np.ndarray, guess: Plan
+) -> tuple[Plan, SolveStatus, str]:
+    """One controller step: warm solve, stall and cold retries, fallback to ``guess``.
+
+    ``guess`` is the shifted previous plan; if every solve fails it is applied as is.
+    """
+    n = guess.horizon
+    res = solver.solve(x, goal, guess)
+    if res.success:
+        if np.all(np.abs(res.plan.U[0]) < STALL_CONTROL) and goal_error(x, goal) > STALL_GOAL_DISTANCE:
+            stall_guess = Plan(np.repeat(goal[None, :], n + 1, axis=0), np.zeros((n, 2)))
+            retry = solver.solve(x, goal, stall_guess)
+            if retry.success:
+                return retry.plan, SolveStatus.STALL_RESTART, retry.return_status
+        return res.plan, SolveStatus.SOLVED, res.return_status
+    cold = solver.solve(x, goal, cold_start(x, n))
+    if cold.success:
+        return cold.plan, SolveStatus.COLD_RESTART, cold.return_status
+    return guess, SolveStatus.FALLBACK, cold.return_status
+
+
+def run_episode(
+    scenario: Scenario,
+    robot: RobotConfig,
+    spec: ControllerSpec,
+    solver: IpoptMPC | None = None,
+) -> Episode:
+    """Run one closed loop with the IPOPT controller and return the recorded episode.
+
+    ``solver`` may be passed to reuse built solvers across runs on the same obstacle kinds.
+    """
+    check_compatible(scenario, robot)
+    if spec.horizon is not None and not robot.horizon_min <= spec.horizon <= robot.horizon_max:
+        raise ValueError(
+            f"horizon {spec.horizon} outside [horizon_min, horizon_max] = "
+            f"[{robot.horizon_min}, {robot.horizon_max}] of {robot.source or robot.name}"
+        )
+    if solver is None:
+        solver = IpoptMPC(robot, scenario.obstacles, cbf=spec.cbf)
+    else:
+        solver.set_obstacles(scenario.obstacles)
+    solver.prepare(reachable_horizons(robot, scenario, spec))
+    builds_before = solver.builds
+
+    goal = np.asarray(scenario.goal, dtype=float)
+    sizes = [ob.size for ob in scenario.obstacles]
+    T = robot.period
+    x = np.asarray(scenario.start, dtype=float)
+    u_applied = np.zeros(2)
+    t = 0.0
+    prev_plan: Plan | None = None
+    prev_dist = None
+    rows_t, rows_x, rows_u, rows_n, rows_ms, rows_st, rows_ip = [], [], [], [], [], [], []
+    reached = collided = False
+    shift_steps = 1 if spec.mode == "fixed" else 0
+
+    while True:
+        if goal_error(x, goal) <= robot.goal_tolerance:
+            reached = True
+            break
+        if t >= scenario.time_limit:
+            break
+        t_step = time.perf_counter()
+        dist = distances(scenario.obstacles, x[:2])
+        if spec.horizon is None:
+            n = select_horizon(
+                robot.horizon_rule, dist, prev_dist, sizes, robot.horizon_min, robot.horizon_max
+            )
+        else:
+            n = spec.horizon
+        guess = warm_start(prev_plan, x, n, shift_steps)
+        plan, status, ip_status = mpc_step(solver, x, goal, guess)
+        step_s = time.perf_counter() - t_step
+
+        rows_t.append(t)
+        rows_x.append(x)
+        rows_u.append(plan.U[0].copy())
+        rows_n.append(n)
+        rows_ms.append(step_s * 1e3)
+        rows_st.append(int(status))
+        rows_ip.append(ip_status)
+
+        if spec.mode == "fixed":
+            x = integrate(x, plan.U[0], T, T)
+            t += T
+        else:
+            x = integrate(x, u_applied, step_s, T)
+            t += step_s
+            u_applied = plan.U[0].copy()
+        prev_plan, prev_dist = plan, dist
+        if scenario.obstacles:
+            clearance = float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
+            if clearance < -robot.collision_tolerance:
+                collided = True
+                break
+
+    ep = Episode(
+        scenario=scenario,
+        robot=robot,
+        spec=spec,
+        t=np.array(rows_t, dtype=float),
+        x=np.array(rows_x, dtype=float).reshape(-1, 3),
+        u=np.array(rows_u, dtype=float).reshape(-1, 2),
+        horizon=np.array(rows_n, dtype=int),
+        solve_ms=np.array(rows_ms, dtype=float),
+        status=np.array(rows_st, dtype=int),
+        ipopt_status=rows_ip,
+        x_final=x,
+        t_final=t,
+        reached_goal=reached,
+        collided=collided,
+        timed_out=not reached and not collided,
+        solver_builds=solver.builds - builds_before,
+        build_s=solver.build_s,
+    )
+    ep.summary = summarize(ep)
+    return ep
+
+
+def summarize(ep: Episode) -> dict:
+    """The run's metrics under the documented ``summary.json`` keys."""
+    obj = ep.robot.objectives
+    pts = ep.points
+    num = len(ep.t)
+    compute_s = float(ep.solve_ms.sum() / 1e3)
+    # realtime: simulated time is the sum of step times, so this is the paper's
+    # mpciter / totalTime; fixed: the same solves per second of controller compute.
+    solves_per_s = num / compute_s if compute_s > 0 else float("nan")
+    counts = {s.name.lower(): int(np.sum(ep.status == int(s))) for s in SolveStatus}
+    return {
+        "scenario": ep.scenario.name,
+        "robot": ep.robot.name,
+        "solver": "ipopt",
+        "horizon": "var" if ep.spec.horizon is None else ep.spec.horizon,
+        "cbf": ep.spec.cbf,
+        "mode": ep.spec.mode,
+        "reached_goal": ep.reached_goal,
+        "collided": ep.collided,
+        "timed_out": ep.timed_out,
+        "time_to_goal_s": ep.t_final if ep.reached_goal else None,
+        "total_time_s": ep.t_final,
+        "num_solves": num,
+        "solves_per_s": solves_per_s,
+        "rms_curvature": metrics.rms_curvature(pts),
+        "min_clearance_m": metrics.min_clearance(pts, ep.scenario.obstacles, ep.robot.robot_radius),
+        "path_length_m": metrics.path_length(pts),
+        "real_time_fun": metrics.real_time_fun(solves_per_s, obj),
+        "safe_fun": metrics.safe_fun(pts, ep.scenario.obstacles, obj),
+        "horizons": [int(n) for n in ep.horizon],
+        "solve_status_counts": counts,
+        "mean_solve_ms": float(ep.solve_ms.mean()) if num else float("nan"),
+        "solver_builds_during_run": ep.solver_builds,
+    }

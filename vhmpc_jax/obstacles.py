@@ -1,0 +1,112 @@
+"""Static obstacles: axis-aligned boxes and circles, their signed distance and size.
+
+Notation
+--------
+p = (px, py) : a point in m (the robot centre)
+box    : centre (cx, cy) and half-sizes (hx, hy) in m, i.e. [cx-hx, cx+hx] × [cy-hy, cy+hy]
+circle : centre (cx, cy) and radius r in m
+sd(p)  : signed Euclidean distance from p to the obstacle's boundary in m; positive
+         outside, negative inside (its gradient points out of the obstacle everywhere)
+size   : Algorithm 1's size(obs): the diagonal of a box, the diameter of a circle
+
+Each obstacle is one row of 4 parameters, ``BOX = (cx, cy, hx, hy)`` and
+``CIRCLE = (cx, cy, r, 0)``, so the same numbers can be IPOPT parameters, NumPy arrays
+and (later) padded JAX arrays with a kind code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from vhmpc_jax.ops import NUMPY, Ops
+
+# Smoothing of the Euclidean norm at zero: sqrt(s + EPS²) - EPS. It keeps the gradient
+# finite (not 0·∞) when the point is inside a box, and changes the distance by less
+# than EPS = 1 µm anywhere.
+EPS = 1e-6
+
+Kind = Literal["box", "circle"]
+KIND_CODES: dict[str, int] = {"box": 0, "circle": 1}
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One static obstacle: ``kind`` and its 4 parameters (see the module notation)."""
+
+    kind: Kind
+    params: tuple[float, float, float, float]
+
+    @staticmethod
+    def box(lo: tuple[float, float], hi: tuple[float, float]) -> Obstacle:
+        cx, cy = (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2
+        return Obstacle("box", (cx, cy, (hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2))
+
+    @staticmethod
+    def circle(center: tuple[float, float], radius: float) -> Obstacle:
+        return Obstacle("circle", (center[0], center[1], radius, 0.0))
+
+    @property
+    def size(self) -> float:
+        """Algorithm 1's size(obs) in m: box diagonal, circle diameter (released code)."""
+        a, b = self.params[2], self.params[3]
+        if self.kind == "box":
+            return float(2.0 * np.hypot(a, b))
+        return float(2.0 * a)
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """Axis-aligned extent (xmin, xmax, ymin, ymax) in m."""
+        cx, cy, a, b = self.params
+        if self.kind == "box":
+            return cx - a, cx + a, cy - b, cy + b
+        return cx - a, cx + a, cy - a, cy + a
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """sd of points ``p`` (..., 2) in m, NumPy."""
+        p = np.asarray(p, dtype=float)
+        return signed_distance(NUMPY, self.kind, self.params, p[..., 0], p[..., 1])
+
+
+def box_sd(ops: Ops, px: Any, py: Any, cx: Any, cy: Any, hx: Any, hy: Any) -> Any:
+    """Exact signed distance to the box [cx±hx] × [cy±hy] (smoothed by EPS at the surface)."""
+    qx = ops.abs(px - cx) - hx
+    qy = ops.abs(py - cy) - hy
+    ox = ops.maximum(qx, 0.0)
+    oy = ops.maximum(qy, 0.0)
+    outside = ops.sqrt(ox * ox + oy * oy + EPS * EPS) - EPS
+    inside = ops.minimum(ops.maximum(qx, qy), 0.0)
+    return outside + inside
+
+
+def circle_sd(ops: Ops, px: Any, py: Any, cx: Any, cy: Any, r: Any) -> Any:
+    """Exact signed distance to the circle of centre (cx, cy) and radius r."""
+    dx = px - cx
+    dy = py - cy
+    return ops.sqrt(dx * dx + dy * dy + EPS * EPS) - EPS - r
+
+
+def signed_distance(ops: Ops, kind: Kind, params: Any, px: Any, py: Any) -> Any:
+    """sd of (px, py) to one obstacle of a static ``kind`` with (possibly symbolic) params."""
+    if kind == "box":
+        return box_sd(ops, px, py, params[0], params[1], params[2], params[3])
+    if kind == "circle":
+        return circle_sd(ops, px, py, params[0], params[1], params[2])
+    raise ValueError(f"unknown obstacle kind {kind!r}; expected 'box' or 'circle'")
+
+
+def distances(obstacles: tuple[Obstacle, ...], p: np.ndarray) -> np.ndarray:
+    """sd of points ``p`` (..., 2) to every obstacle: shape (..., n_obstacles), NumPy."""
+    p = np.asarray(p, dtype=float)
+    if not obstacles:
+        return np.full(p.shape[:-1] + (0,), np.inf)
+    return np.stack([ob.signed_distance(p) for ob in obstacles], axis=-1)
+
+
+def nearest_distance(obstacles: tuple[Obstacle, ...], p: np.ndarray) -> np.ndarray:
+    """sd of points ``p`` (..., 2) to the nearest obstacle (inf with no obstacles)."""
+    d = distances(obstacles, p)
+    if d.shape[-1] == 0:
+        return np.full(d.shape[:-1], np.inf)
+    return d.min(axis=-1)

@@ -1,0 +1,83 @@
+"""Array namespaces the shared problem definition is written against.
+
+The cost, the RK4 step and the signed distances in :mod:`vhmpc_jax.problem`,
+:mod:`vhmpc_jax.dynamics` and :mod:`vhmpc_jax.obstacles` use only arithmetic and the few
+elementwise functions below, so one definition serves CasADi symbols (the IPOPT
+reference), NumPy arrays (metrics, plant simulation) and, later, ``jax.numpy`` (the
+batched solver). That is how both solvers are held to the *same* problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Ops:
+    """Elementwise functions of one array library.
+
+    ``stack(items)`` builds a vector from scalars (or a leading axis from arrays of
+    equal shape); ``min_of(items)`` is the elementwise minimum of several arrays.
+    """
+
+    name: str
+    sqrt: Callable[[Any], Any]
+    sin: Callable[[Any], Any]
+    cos: Callable[[Any], Any]
+    abs: Callable[[Any], Any]
+    maximum: Callable[[Any, Any], Any]
+    minimum: Callable[[Any, Any], Any]
+    stack: Callable[[list], Any]
+
+    def min_of(self, items: list) -> Any:
+        out = items[0]
+        for item in items[1:]:
+            out = self.minimum(out, item)
+        return out
+
+
+NUMPY = Ops(
+    name="numpy",
+    sqrt=np.sqrt,
+    sin=np.sin,
+    cos=np.cos,
+    abs=np.abs,
+    maximum=np.maximum,
+    minimum=np.minimum,
+    stack=lambda items: np.stack(items),
+)
+
+
+def casadi_ops() -> Ops:
+    """Ops over CasADi SX/MX symbols (imported lazily: the core does not need CasADi)."""
+    import casadi as ca
+
+    return Ops(
+        name="casadi",
+        sqrt=ca.sqrt,
+        sin=ca.sin,
+        cos=ca.cos,
+        abs=ca.fabs,
+        maximum=ca.fmax,
+        minimum=ca.fmin,
+        stack=lambda items: ca.vertcat(*items),
+    )
+
+
+def jax_ops() -> Ops:
+    """Ops over ``jax.numpy`` arrays (imported lazily)."""
+    import jax.numpy as jnp
+
+    return Ops(
+        name="jax",
+        sqrt=jnp.sqrt,
+        sin=jnp.sin,
+        cos=jnp.cos,
+        abs=jnp.abs,
+        maximum=jnp.maximum,
+        minimum=jnp.minimum,
+        stack=lambda items: jnp.stack(items),
+    )

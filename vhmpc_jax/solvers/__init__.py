@@ -1,0 +1,1 @@
+"""MPC solver backends sharing :mod:`vhmpc_jax.problem`."""

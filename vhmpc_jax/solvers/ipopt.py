@@ -1,0 +1,151 @@
+"""The reference MPC solver: CasADi multiple shooting solved by IPOPT.
+
+Notation
+--------
+N          : horizon; one IPOPT solver is built per (N, obstacle kinds, CBF) and reused
+w          : decision vector = [X (N+1, 3) row-major, U (N, 2) row-major]
+p          : parameters = [x0 (3), goal (3), obstacle params (n_obs, 4) row-major]
+g          : constraints = [X_0 − x0 (3), X_{k+1} − RK4(X_k, U_k) (3N), obstacle (n_obs·N)]
+
+Obstacle positions and sizes are parameters, so moving an obstacle or changing the
+goal never rebuilds a solver; only a new horizon or a new set of obstacle kinds does,
+and :meth:`IpoptMPC.prepare` builds those before the first solve.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Iterable
+
+import casadi as ca
+import numpy as np
+
+from vhmpc_jax import problem
+from vhmpc_jax.config import RobotConfig
+from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.horizon import Plan
+from vhmpc_jax.obstacles import Obstacle
+from vhmpc_jax.ops import casadi_ops
+
+
+@dataclass(frozen=True)
+class IpoptResult:
+    """One IPOPT call: the plan, IPOPT's verdict, and the wall time of the call in s."""
+
+    plan: Plan
+    success: bool
+    return_status: str
+    iterations: int
+    wall_s: float
+    max_violation: float
+
+
+@dataclass
+class _Built:
+    solver: ca.Function
+    lbg: np.ndarray
+    ubg: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    constraints: ca.Function  # w, p -> g, for checking a solution
+
+
+class IpoptMPC:
+    """Builds and caches one IPOPT solver per horizon; solves warm-started problems.
+
+    ``cbf=True`` uses the discrete CBF constraint with the robot file's γ.
+    """
+
+    def __init__(self, robot: RobotConfig, obstacles: tuple[Obstacle, ...], cbf: bool = False):
+        self.robot = robot
+        self.kinds = tuple(ob.kind for ob in obstacles)
+        self.obstacle_params = np.array([ob.params for ob in obstacles], dtype=float).reshape(-1)
+        self.cbf = cbf
+        self._cache: dict[int, _Built] = {}
+        self.builds = 0
+        self.build_s = 0.0
+
+    def prepare(self, horizons: Iterable[int]) -> None:
+        """Build the solvers for ``horizons`` now, so no solve ever pays for a build."""
+        for n in horizons:
+            self._get(int(n))
+
+    def set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
+        """Move or resize obstacles (same kinds, same order) without rebuilding anything."""
+        kinds = tuple(ob.kind for ob in obstacles)
+        if kinds != self.kinds:
+            raise ValueError(f"obstacle kinds {kinds} differ from the built solvers' {self.kinds}")
+        self.obstacle_params = np.array([ob.params for ob in obstacles], dtype=float).reshape(-1)
+
+    def _get(self, n: int) -> _Built:
+        if n not in self._cache:
+            t0 = time.perf_counter()
+            self._cache[n] = self._build(n)
+            self.build_s += time.perf_counter() - t0
+            self.builds += 1
+        return self._cache[n]
+
+    def _build(self, n: int) -> _Built:
+        ops = casadi_ops()
+        rb = self.robot
+        n_obs = len(self.kinds)
+        X = ca.SX.sym("X", 3, n + 1)
+        U = ca.SX.sym("U", 2, n)
+        P = ca.SX.sym("P", 6 + 4 * n_obs)
+        x0, goal = P[0:3], P[3:6]
+        obs = [P[6 + 4 * j : 10 + 4 * j] for j in range(n_obs)]
+        gamma = rb.cbf_gamma if self.cbf else None
+
+        cost = 0
+        g_init = [X[:, 0] - x0]
+        g_dyn, g_obs = [], []
+        for k in range(n):
+            cost += problem.stage_cost(ops, X[:, k], U[:, k], goal, rb.q, rb.r)
+            g_dyn.append(X[:, k + 1] - rk4_step(ops, X[:, k], U[:, k], rb.period))
+            for j, kind in enumerate(self.kinds):
+                g_obs.append(
+                    problem.obstacle_constraint(
+                        ops, kind, obs[j], X[:, k], X[:, k + 1], rb.robot_radius, gamma
+                    )
+                )
+        cost += problem.terminal_cost(ops, X[:, n], goal, rb.p)
+        w = ca.vertcat(ca.vec(X), ca.vec(U))
+        g = ca.vertcat(*g_init, *g_dyn, *g_obs)
+        n_eq = 3 * (n + 1)
+        lbg = np.zeros(n_eq + len(g_obs))
+        ubg = np.concatenate([np.zeros(n_eq), np.full(len(g_obs), np.inf)])
+        lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(rb.u_min, n)])
+        ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(rb.u_max, n)])
+        opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
+        solver = ca.nlpsol(f"mpc_N{n}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts)
+        constraints = ca.Function(f"g_N{n}", [w, P], [g])
+        return _Built(solver, lbg, ubg, lbx, ubx, constraints)
+
+    def params(self, x0: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params])
+
+    def solve(self, x0: np.ndarray, goal: np.ndarray, guess: Plan) -> IpoptResult:
+        """Solve the problem of horizon ``guess.horizon`` from the initial guess ``guess``."""
+        n = guess.horizon
+        b = self._get(n)
+        w0 = np.concatenate([guess.X.reshape(-1), guess.U.reshape(-1)])
+        p = self.params(x0, goal)
+        t0 = time.perf_counter()
+        sol = b.solver(x0=w0, p=p, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg)
+        wall = time.perf_counter() - t0
+        stats = b.solver.stats()
+        w = np.asarray(sol["x"]).reshape(-1)
+        plan = Plan(w[: 3 * (n + 1)].reshape(n + 1, 3), w[3 * (n + 1) :].reshape(n, 2))
+        viol = self.violation(w, p, b)
+        ok = bool(stats.get("success", False)) and np.all(np.isfinite(w))
+        return IpoptResult(
+            plan, ok, str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1)),
+            wall, viol,
+        )
+
+    def violation(self, w: np.ndarray, p: np.ndarray, built: _Built | None = None) -> float:
+        """Largest violation of any constraint (equality or obstacle) at ``w``."""
+        b = built or self._get((len(w) - 3) // 5)
+        g = np.asarray(b.constraints(w, p)).reshape(-1)
+        return float(max(np.max(b.lbg - g), np.max(g - b.ubg), 0.0))
