@@ -12,7 +12,8 @@ expressions for IPOPT and evaluates NumPy (or JAX) arrays for the plant.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 

@@ -19,7 +19,8 @@ Algorithm 1, as in the authors' released code: obstacle j triggers when
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 

@@ -17,6 +17,7 @@ from vhmpc_jax.config import Objectives
 from vhmpc_jax.obstacles import Obstacle, nearest_distance
 
 MIN_SPACING = 1e-3  # m: the paper drops points closer than this to their predecessor
+GOAL_REGION = 0.5  # m: rms_curvature_en_route stops where the path first comes this near the goal
 
 
 def drop_close_points(points: np.ndarray, min_spacing: float = MIN_SPACING) -> np.ndarray:
@@ -48,6 +49,21 @@ def rms_curvature(points: np.ndarray, min_spacing: float = MIN_SPACING) -> float
     return float(np.sqrt(np.mean(kappa**2)))
 
 
+def rms_curvature_en_route(
+    points: np.ndarray, goal: np.ndarray, radius: float = GOAL_REGION
+) -> float:
+    """RMS curvature of the points before the path first enters ``radius`` m of the goal.
+
+    Not the paper's metric: a companion to it. Near the goal the MPC often reverses by a
+    few millimetres, and that cusp's near-infinite curvature dominates the paper's mean;
+    this variant measures the obstacle-avoidance part of the path only.
+    """
+    points = np.asarray(points, dtype=float)
+    near = np.hypot(*(points[:, :2] - np.asarray(goal)[:2]).T) <= radius
+    stop = int(np.argmax(near)) if near.any() else len(points)
+    return rms_curvature(points[:stop])
+
+
 def path_length(points: np.ndarray) -> float:
     """Length of the polyline through the recorded positions, m."""
     points = np.asarray(points, dtype=float)
@@ -56,7 +72,9 @@ def path_length(points: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
 
 
-def min_clearance(points: np.ndarray, obstacles: tuple[Obstacle, ...], robot_radius: float) -> float:
+def min_clearance(
+    points: np.ndarray, obstacles: tuple[Obstacle, ...], robot_radius: float
+) -> float:
     """Smallest distance from the robot disc to any obstacle over the recorded positions, m."""
     if not obstacles:
         return float("inf")
@@ -78,3 +96,11 @@ def safe_fun(points: np.ndarray, obstacles: tuple[Obstacle, ...], obj: Objective
 def real_time_fun(solves_per_s: float, obj: Objectives) -> float:
     """The paper's realTimeFun: C1 − (number of solves / total time)."""
     return float(obj.c1 - solves_per_s)
+
+
+def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
+    """Symmetric Hausdorff distance between two polylines' vertex sets (M, 2) and (K, 2), m."""
+    a = np.asarray(a, dtype=float)[:, :2]
+    b = np.asarray(b, dtype=float)[:, :2]
+    d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+    return float(max(d.min(axis=1).max(), d.min(axis=0).max()))

@@ -9,8 +9,9 @@ batched solver). That is how both solvers are held to the *same* problem.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

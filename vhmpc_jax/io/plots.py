@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -25,14 +25,24 @@ def draw_obstacles(ax, obstacles: Sequence[Obstacle], robot_radius: float | None
             if robot_radius:
                 ax.add_patch(
                     mpatches.FancyBboxPatch(
-                        (cx - a, cy - b), 2 * a, 2 * b, boxstyle=f"round,pad={robot_radius}",
-                        fill=False, ls="--", lw=0.6, ec="0.5",
+                        (cx - a, cy - b),
+                        2 * a,
+                        2 * b,
+                        boxstyle=f"round,pad={robot_radius}",
+                        fill=False,
+                        ls="--",
+                        lw=0.6,
+                        ec="0.5",
                     )
                 )
         else:
             ax.add_patch(mpatches.Circle((cx, cy), a, color="k"))
             if robot_radius:
-                ax.add_patch(mpatches.Circle((cx, cy), a + robot_radius, fill=False, ls="--", lw=0.6, ec="0.5"))
+                ax.add_patch(
+                    mpatches.Circle(
+                        (cx, cy), a + robot_radius, fill=False, ls="--", lw=0.6, ec="0.5"
+                    )
+                )
 
 
 def plot_paths(runs: Sequence[SavedRun], path: str | Path, title: str = "") -> Path:
@@ -53,7 +63,9 @@ def plot_paths(runs: Sequence[SavedRun], path: str | Path, title: str = "") -> P
     return _save(fig, path)
 
 
-def plot_horizon(runs: Sequence[SavedRun], path: str | Path, title: str = "Prediction horizon") -> Path:
+def plot_horizon(
+    runs: Sequence[SavedRun], path: str | Path, title: str = "Prediction horizon"
+) -> Path:
     """Horizon of each solve over time, like the paper's Fig. 5."""
     fig, ax = plt.subplots(figsize=(7, 3))
     for run in runs:
@@ -99,7 +111,10 @@ def plot_run(run: SavedRun, path: str | Path) -> Path:
 
 
 def boxplots(
-    groups: dict[str, dict[str, Sequence[float]]], path: str | Path, title: str = "", log: Sequence[str] = ()
+    groups: dict[str, dict[str, Sequence[float]]],
+    path: str | Path,
+    title: str = "",
+    log: Sequence[str] = (),
 ) -> Path:
     """One panel per metric, one box per configuration (the paper's Fig. 6 and 7)."""
     metrics = list(next(iter(groups.values())).keys())

@@ -98,7 +98,9 @@ def reachable_horizons(robot: RobotConfig, scenario: Scenario, spec: ControllerS
         return [spec.horizon]
     out = {robot.horizon_min}
     for ob in scenario.obstacles:
-        out.add(max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max)))
+        out.add(
+            max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max))
+        )
     return sorted(out)
 
 
@@ -112,7 +114,10 @@ def mpc_step(
     n = guess.horizon
     res = solver.solve(x, goal, guess)
     if res.success:
-        if np.all(np.abs(res.plan.U[0]) < STALL_CONTROL) and goal_error(x, goal) > STALL_GOAL_DISTANCE:
+        if (
+            np.all(np.abs(res.plan.U[0]) < STALL_CONTROL)
+            and goal_error(x, goal) > STALL_GOAL_DISTANCE
+        ):
             stall_guess = Plan(np.repeat(goal[None, :], n + 1, axis=0), np.zeros((n, 2)))
             retry = solver.solve(x, goal, stall_guess)
             if retry.success:
@@ -187,7 +192,7 @@ def run_episode(
 
         if spec.mode == "fixed":
             x = integrate(x, plan.U[0], T, T)
-            t += T
+            t = len(rows_t) * T  # exact multiples of T, no accumulated rounding
         else:
             x = integrate(x, u_applied, step_s, T)
             t += step_s
@@ -247,6 +252,7 @@ def summarize(ep: Episode) -> dict:
         "num_solves": num,
         "solves_per_s": solves_per_s,
         "rms_curvature": metrics.rms_curvature(pts),
+        "rms_curvature_en_route": metrics.rms_curvature_en_route(pts, np.asarray(ep.scenario.goal)),
         "min_clearance_m": metrics.min_clearance(pts, ep.scenario.obstacles, ep.robot.robot_radius),
         "path_length_m": metrics.path_length(pts),
         "real_time_fun": metrics.real_time_fun(solves_per_s, obj),

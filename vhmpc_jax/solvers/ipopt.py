@@ -15,8 +15,8 @@ and :meth:`IpoptMPC.prepare` builds those before the first solve.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import casadi as ca
 import numpy as np
@@ -123,7 +123,9 @@ class IpoptMPC:
         return _Built(solver, lbg, ubg, lbx, ubx, constraints)
 
     def params(self, x0: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params])
+        return np.concatenate(
+            [np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params]
+        )
 
     def solve(self, x0: np.ndarray, goal: np.ndarray, guess: Plan) -> IpoptResult:
         """Solve the problem of horizon ``guess.horizon`` from the initial guess ``guess``."""
@@ -140,8 +142,12 @@ class IpoptMPC:
         viol = self.violation(w, p, b)
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(w))
         return IpoptResult(
-            plan, ok, str(stats.get("return_status", "unknown")), int(stats.get("iter_count", -1)),
-            wall, viol,
+            plan,
+            ok,
+            str(stats.get("return_status", "unknown")),
+            int(stats.get("iter_count", -1)),
+            wall,
+            viol,
         )
 
     def violation(self, w: np.ndarray, p: np.ndarray, built: _Built | None = None) -> float:

@@ -1,0 +1,1 @@
+"""One thin module per paper figure/table; ``reproduce_paper`` runs them all."""

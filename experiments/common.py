@@ -1,0 +1,100 @@
+"""What every experiment shares: running configurations, saving and reading runs, machine info."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from vhmpc_jax.config import CONFIG_DIR, RobotConfig, Scenario
+from vhmpc_jax.io.results import SavedRun, read_run, write_episode
+from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+
+SCENARIOS = CONFIG_DIR / "scenarios"
+ROBOTS = CONFIG_DIR / "robot"
+
+# The paper's five controllers of Fig. 4-7 and Table 1.
+EVAL_SPECS = (
+    ControllerSpec(2),
+    ControllerSpec(10),
+    ControllerSpec(10, cbf=True),
+    ControllerSpec(20),
+    ControllerSpec(None),
+)
+
+
+def parser(description: str, default_out: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--out", default=default_out, help=f"output directory (default {default_out})")
+    ap.add_argument("--solver", choices=("ipopt",), default="ipopt", help="MPC backend")
+    return ap
+
+
+def _run_one(job: tuple[Scenario, RobotConfig, ControllerSpec, str]) -> str:
+    scenario, robot, spec, out = job
+    write_episode(run_episode(scenario, robot, spec), out)
+    return out
+
+
+def run_jobs(
+    jobs: Sequence[tuple[Scenario, RobotConfig, ControllerSpec, Path]], workers: int = 1
+) -> list[SavedRun]:
+    """Run closed loops (in ``workers`` processes when > 1), save each, read them back."""
+    jobs = [(s, r, c, str(o)) for s, r, c, o in jobs]
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            outs = list(pool.map(_run_one, jobs))
+    else:
+        outs = [_run_one(j) for j in jobs]
+    return [read_run(o) for o in outs]
+
+
+def machine() -> str:
+    """A one-line description of this machine (CPU model, cores, Python, CasADi)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import casadi
+
+    return (
+        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"CasADi {casadi.__version__} (IPOPT)"
+    )
+
+
+def metric_row(run: SavedRun, keys: Sequence[str]) -> dict:
+    return {k: run.summary.get(k) for k in keys}
+
+
+def fmt(value, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(value)
+    if isinstance(value, float):
+        if not np.isfinite(value):
+            return "–"
+        return (
+            f"{value:.{digits}g}"
+            if abs(value) >= 1000 or abs(value) < 0.01
+            else f"{value:.{digits}f}"
+        )
+    return str(value)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
