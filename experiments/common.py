@@ -86,11 +86,7 @@ def fmt(value, digits: int = 3) -> str:
     if isinstance(value, float):
         if not np.isfinite(value):
             return "–"
-        return (
-            f"{value:.{digits}g}"
-            if abs(value) >= 1000 or abs(value) < 0.01
-            else f"{value:.{digits}f}"
-        )
+        return f"{value:.{digits}g}" if abs(value) >= 1000 or abs(value) < 0.01 else f"{value:.{digits}f}"
     return str(value)
 
 

@@ -163,9 +163,7 @@ class Scenario:
     source: str = ""
 
     def with_start(self, start: tuple[float, float, float], name: str | None = None) -> Scenario:
-        return dataclasses.replace(
-            self, start=tuple(float(s) for s in start), name=name or self.name
-        )
+        return dataclasses.replace(self, start=tuple(float(s) for s in start), name=name or self.name)
 
 
 def _read_obstacles(top: _Table) -> tuple[Obstacle, ...]:
@@ -176,9 +174,7 @@ def _read_obstacles(top: _Table) -> tuple[Obstacle, ...]:
             lo = ot.vector("min", 2)
             hi = ot.vector("max", 2)
             if not (hi[0] > lo[0] and hi[1] > lo[1]):
-                raise ot.fail(
-                    "max", f"a corner strictly above and right of min {list(lo)}", list(hi)
-                )
+                raise ot.fail("max", f"a corner strictly above and right of min {list(lo)}", list(hi))
             obstacles.append(Obstacle.box(lo, hi))
         else:
             center = ot.vector("center", 2)
@@ -202,9 +198,7 @@ def _scenario_from_table(top: _Table, name: str) -> Scenario:
     scen_name = top.string("name")
     start = top.vector("start", 3, expected="[x, y, theta] (3 numbers)")
     goal = top.vector("goal", 3, expected="[x, y, theta] (3 numbers)")
-    time_limit = top.number(
-        "time_limit", 30.0, check=lambda v: v > 0, expected="a positive time in s"
-    )
+    time_limit = top.number("time_limit", 30.0, check=lambda v: v > 0, expected="a positive time in s")
     obstacles = _read_obstacles(top)
     _check_pose_free(top, "start", start, obstacles)
     _check_pose_free(top, "goal", goal, obstacles)
@@ -365,9 +359,7 @@ class RobotConfig:
     def u_max(self) -> np.ndarray:
         return np.array([self.v_max, self.omega_max])
 
-    def with_rule(
-        self, threshold: float | None = None, large_horizon: int | None = None
-    ) -> RobotConfig:
+    def with_rule(self, threshold: float | None = None, large_horizon: int | None = None) -> RobotConfig:
         rule = self.horizon_rule
         if threshold is not None:
             rule = dataclasses.replace(rule, threshold=float(threshold))
@@ -387,9 +379,7 @@ def load_robot(path: str | Path | None = None) -> RobotConfig:
     name_ = top.string("name", d.name)
     period = top.number("period", d.period, **pos)
     v_max = top.number("v_max", d.v_max, **pos)
-    v_min = top.number(
-        "v_min", -v_max, check=lambda v: v < v_max, expected=f"a number below v_max = {v_max}"
-    )
+    v_min = top.number("v_min", -v_max, check=lambda v: v < v_max, expected=f"a number below v_max = {v_max}")
     omega_max = top.number("omega_max", d.omega_max, **pos)
     omega_min = top.number(
         "omega_min",
@@ -401,9 +391,7 @@ def load_robot(path: str | Path | None = None) -> RobotConfig:
     q = top.vector("Q", 3, d.q, check=lambda v: v >= 0, expected="3 non-negative weights")
     r = top.vector("R", 2, d.r, check=lambda v: v >= 0, expected="2 non-negative weights")
     p = top.vector("P", 3, d.p, check=lambda v: v >= 0, expected="3 non-negative weights")
-    n_min = top.integer(
-        "horizon_min", d.horizon_min, check=lambda v: v >= 1, expected="an integer ≥ 1"
-    )
+    n_min = top.integer("horizon_min", d.horizon_min, check=lambda v: v >= 1, expected="an integer ≥ 1")
     n_max = top.integer(
         "horizon_max",
         d.horizon_max,
@@ -429,9 +417,7 @@ def load_robot(path: str | Path | None = None) -> RobotConfig:
     ht.finish()
 
     ct = top.table("cbf")
-    gamma = ct.number(
-        "gamma", d.cbf_gamma, check=lambda v: 0 < v <= 1, expected="a number in (0, 1]"
-    )
+    gamma = ct.number("gamma", d.cbf_gamma, check=lambda v: 0 < v <= 1, expected="a number in (0, 1]")
     ct.finish()
 
     obt = top.table("objectives")

@@ -60,6 +60,4 @@ def unicycle_exact(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
     if abs(w) < 1e-12:
         return np.array([px + v * t * np.cos(th), py + v * t * np.sin(th), th])
     th1 = th + w * t
-    return np.array(
-        [px + v / w * (np.sin(th1) - np.sin(th)), py - v / w * (np.cos(th1) - np.cos(th)), th1]
-    )
+    return np.array([px + v / w * (np.sin(th1) - np.sin(th)), py - v / w * (np.cos(th1) - np.cos(th)), th1])

@@ -49,9 +49,7 @@ def rms_curvature(points: np.ndarray, min_spacing: float = MIN_SPACING) -> float
     return float(np.sqrt(np.mean(kappa**2)))
 
 
-def rms_curvature_en_route(
-    points: np.ndarray, goal: np.ndarray, radius: float = GOAL_REGION
-) -> float:
+def rms_curvature_en_route(points: np.ndarray, goal: np.ndarray, radius: float = GOAL_REGION) -> float:
     """RMS curvature of the points before the path first enters ``radius`` m of the goal.
 
     Not the paper's metric: a companion to it. Near the goal the MPC often reverses by a
@@ -72,9 +70,7 @@ def path_length(points: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
 
 
-def min_clearance(
-    points: np.ndarray, obstacles: tuple[Obstacle, ...], robot_radius: float
-) -> float:
+def min_clearance(points: np.ndarray, obstacles: tuple[Obstacle, ...], robot_radius: float) -> float:
     """Smallest distance from the robot disc to any obstacle over the recorded positions, m."""
     if not obstacles:
         return float("inf")

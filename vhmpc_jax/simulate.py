@@ -21,18 +21,14 @@ def _horizon(text: str) -> int | None:
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected an integer horizon or 'var', got {text!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(f"expected an integer horizon or 'var', got {text!r}") from None
     if n < 1:
         raise argparse.ArgumentTypeError(f"expected a horizon ≥ 1, got {n}")
     return n
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m vhmpc_jax.simulate", description=__doc__.splitlines()[0]
-    )
+    ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.simulate", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", required=True, help="scenario TOML (configs/scenarios/...)")
     ap.add_argument(
         "--robot", default=None, help="robot/controller TOML (default configs/robot/paper_sim.toml)"
@@ -73,9 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         robot = load_robot(args.robot)
         if args.threshold is not None and args.threshold < 0:
-            raise ConfigError(
-                f"--threshold: expected a non-negative distance in m, got {args.threshold}"
-            )
+            raise ConfigError(f"--threshold: expected a non-negative distance in m, got {args.threshold}")
         if args.large_horizon is not None and not (
             robot.horizon_min <= args.large_horizon <= robot.horizon_max
         ):
@@ -107,9 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     out = write_episode(episode, Path(args.out))
     plot_run(read_run(out), out / "run.png")
     s = episode.summary
-    outcome = (
-        "reached the goal" if s["reached_goal"] else ("collided" if s["collided"] else "timed out")
-    )
+    outcome = "reached the goal" if s["reached_goal"] else ("collided" if s["collided"] else "timed out")
     print(
         f"{scenario.name} {spec.label} [{spec.mode}]: {outcome} at t = {s['total_time_s']:.2f} s, "
         f"{s['num_solves']} solves ({s['solves_per_s']:.1f}/s), RMS curvature {s['rms_curvature']:.4g} 1/m, "

@@ -39,9 +39,7 @@ def draw_obstacles(ax, obstacles: Sequence[Obstacle], robot_radius: float | None
             ax.add_patch(mpatches.Circle((cx, cy), a, color="k"))
             if robot_radius:
                 ax.add_patch(
-                    mpatches.Circle(
-                        (cx, cy), a + robot_radius, fill=False, ls="--", lw=0.6, ec="0.5"
-                    )
+                    mpatches.Circle((cx, cy), a + robot_radius, fill=False, ls="--", lw=0.6, ec="0.5")
                 )
 
 
@@ -63,9 +61,7 @@ def plot_paths(runs: Sequence[SavedRun], path: str | Path, title: str = "") -> P
     return _save(fig, path)
 
 
-def plot_horizon(
-    runs: Sequence[SavedRun], path: str | Path, title: str = "Prediction horizon"
-) -> Path:
+def plot_horizon(runs: Sequence[SavedRun], path: str | Path, title: str = "Prediction horizon") -> Path:
     """Horizon of each solve over time, like the paper's Fig. 5."""
     fig, ax = plt.subplots(figsize=(7, 3))
     for run in runs:

@@ -108,9 +108,7 @@ def read_run(path: str | Path) -> SavedRun:
     return SavedRun(
         summary=summary,
         t=np.array([float(r["t"]) for r in rows]),
-        x=np.array([[float(r["x"]), float(r["y"]), float(r["theta"])] for r in rows]).reshape(
-            -1, 3
-        ),
+        x=np.array([[float(r["x"]), float(r["y"]), float(r["theta"])] for r in rows]).reshape(-1, 3),
         u=np.array([[float(r["v"]), float(r["omega"])] for r in solves]).reshape(-1, 2),
         horizon=np.array([int(r["horizon"]) for r in solves], dtype=int),
         solve_ms=np.array([float(r["solve_ms"]) for r in solves]),

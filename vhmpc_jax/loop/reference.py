@@ -98,15 +98,11 @@ def reachable_horizons(robot: RobotConfig, scenario: Scenario, spec: ControllerS
         return [spec.horizon]
     out = {robot.horizon_min}
     for ob in scenario.obstacles:
-        out.add(
-            max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max))
-        )
+        out.add(max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max)))
     return sorted(out)
 
 
-def mpc_step(
-    solver: IpoptMPC, x: np.ndarray, goal: np.ndarray, guess: Plan
-) -> tuple[Plan, SolveStatus, str]:
+def mpc_step(solver: IpoptMPC, x: np.ndarray, goal: np.ndarray, guess: Plan) -> tuple[Plan, SolveStatus, str]:
     """One controller step: warm solve, stall and cold retries, fallback to ``guess``.
 
     ``guess`` is the shifted previous plan; if every solve fails it is applied as is.
@@ -114,10 +110,7 @@ def mpc_step(
     n = guess.horizon
     res = solver.solve(x, goal, guess)
     if res.success:
-        if (
-            np.all(np.abs(res.plan.U[0]) < STALL_CONTROL)
-            and goal_error(x, goal) > STALL_GOAL_DISTANCE
-        ):
+        if np.all(np.abs(res.plan.U[0]) < STALL_CONTROL) and goal_error(x, goal) > STALL_GOAL_DISTANCE:
             stall_guess = Plan(np.repeat(goal[None, :], n + 1, axis=0), np.zeros((n, 2)))
             retry = solver.solve(x, goal, stall_guess)
             if retry.success:

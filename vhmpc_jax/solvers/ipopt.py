@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from vhmpc_jax import problem
-from vhmpc_jax.config import RobotConfig
+from vhmpc_jax.config import ConfigError, RobotConfig
 from vhmpc_jax.dynamics import rk4_step
 from vhmpc_jax.horizon import Plan
 from vhmpc_jax.obstacles import Obstacle
@@ -118,14 +118,18 @@ class IpoptMPC:
         lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(rb.u_min, n)])
         ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(rb.u_max, n)])
         opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
-        solver = ca.nlpsol(f"mpc_N{n}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts)
+        try:
+            solver = ca.nlpsol(f"mpc_N{n}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts)
+        except RuntimeError as exc:
+            reason = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
+            raise ConfigError(
+                f"{rb.source or rb.name}: table 'ipopt': expected IPOPT options, IPOPT says: {reason}"
+            ) from None
         constraints = ca.Function(f"g_N{n}", [w, P], [g])
         return _Built(solver, lbg, ubg, lbx, ubx, constraints)
 
     def params(self, x0: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return np.concatenate(
-            [np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params]
-        )
+        return np.concatenate([np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params])
 
     def solve(self, x0: np.ndarray, goal: np.ndarray, guess: Plan) -> IpoptResult:
         """Solve the problem of horizon ``guess.horizon`` from the initial guess ``guess``."""

@@ -1,0 +1,42 @@
+# The two Quickstart commands (`make demo`, `make test`) create and reuse .venv/.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test test-slow test-all reproduce lint venv clean
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "vhmpc_jax needs Python >= 3.11; set PYTHON=python3.11 (or newer)")'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+## The main job: the paper's evaluation scenario, variable horizon beside N = 2/10/20 and CBF.
+demo: $(STAMP)
+	$(PY) -m experiments.fig4_5 --out runs/demo
+
+## The default test suite (slow tests excluded; < 2 min on 2 cores).
+test: $(STAMP)
+	$(PY) -m pytest
+
+## Only the slow tests (real-time closed loops; a few minutes).
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow
+
+test-all: $(STAMP)
+	$(PY) -m pytest -m "slow or not slow"
+
+## Every paper figure and Table 1 (real-time mode: about 40 minutes), with runs/paper/REPORT.md.
+reproduce: $(STAMP)
+	$(PY) -m experiments.reproduce_paper --solver ipopt --out runs/paper
+
+lint: $(STAMP)
+	$(PY) -m ruff check vhmpc_jax experiments tests
+	$(PY) -m ruff format --check vhmpc_jax experiments tests
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache
