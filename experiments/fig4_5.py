@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.common import EVAL_SPECS, ROBOTS, SCENARIOS, parser, run_jobs
+from experiments.common import EVAL_SPECS, ROBOTS, SCENARIOS, markdown_table, parser, run_jobs
 from vhmpc_jax.config import load_robot, load_scenario
 from vhmpc_jax.io.plots import plot_horizon, plot_paths
 from vhmpc_jax.io.results import write_json
@@ -51,8 +51,20 @@ def main(argv=None) -> int:
     ap = parser(__doc__.splitlines()[0], "runs/fig4_5")
     ap.add_argument("--mode", choices=("fixed", "realtime"), default="fixed")
     args = ap.parse_args(argv)
-    for label, row in run(args.out, args.mode).items():
-        print(label, row)
+    result = run(args.out, args.mode)
+    cols = (
+        "reached_goal",
+        "collided",
+        "time_to_goal_s",
+        "rms_curvature_en_route",
+        "min_clearance_m",
+        "safe_fun",
+        "mean_solve_ms",
+    )
+    print(
+        markdown_table(("controller", *cols), [[lab, *(row[c] for c in cols)] for lab, row in result.items()])
+    )
+    print(f"N vary used horizons {result['N vary']['horizons_used']}")
     print(f"figures: {Path(args.out) / 'fig4.png'}, {Path(args.out) / 'fig5.png'}")
     return 0
 
