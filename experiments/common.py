@@ -94,3 +94,60 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+# Metrics every path experiment (Fig. 1, 4-5, 10) records per controller, with report headings.
+PATH_METRICS = {
+    "reached_goal": "goal",
+    "collided": "collided",
+    "time_to_goal_s": "time to goal (s)",
+    "num_solves": "solves",
+    "rms_curvature": "RMS κ (1/m)",
+    "rms_curvature_en_route": "RMS κ en route",
+    "min_clearance_m": "min clearance (m)",
+    "path_length_m": "path (m)",
+    "safe_fun": "safeFun",
+    "mean_solve_ms": "mean solve (ms)",
+}
+
+
+def path_experiment(
+    out: str | Path,
+    name: str,
+    scenario_file: str,
+    robot_file: str,
+    specs: Sequence[ControllerSpec],
+    title: str,
+) -> tuple[list[SavedRun], dict]:
+    """Run ``specs`` on one scenario, plot their paths as ``<name>.png``, save ``<name>.json``.
+
+    Returns the saved runs and, per controller label, the :data:`PATH_METRICS` and the
+    horizons it used.
+    """
+    from vhmpc_jax.config import load_robot, load_scenario
+    from vhmpc_jax.io.plots import plot_paths
+    from vhmpc_jax.io.results import write_json
+
+    out = Path(out)
+    scenario = load_scenario(SCENARIOS / scenario_file)
+    robot = load_robot(ROBOTS / robot_file)
+    runs = run_jobs([(scenario, robot, s, out / s.slug) for s in specs])
+    plot_paths(runs, out / f"{name}.png", title)
+    result = {}
+    for r in runs:
+        result[r.label] = {k: r.summary[k] for k in PATH_METRICS}
+        result[r.label]["horizons_used"] = sorted(set(r.horizon.tolist()))
+    mode = specs[0].mode
+    write_json(
+        {"scenario": scenario.source, "robot": robot.source, "mode": mode, "runs": result},
+        out / f"{name}.json",
+    )
+    return runs, result
+
+
+def metrics_table(result: dict, first: str = "controller", keys: Sequence[str] = tuple(PATH_METRICS)) -> str:
+    """A markdown table of :func:`path_experiment` results, one row per controller."""
+    return markdown_table(
+        [first, *(PATH_METRICS[k] for k in keys)],
+        [[label, *(row[k] for k in keys)] for label, row in result.items()],
+    )

@@ -10,12 +10,13 @@ the simulated runs themselves (20 starts × 5 controllers × ~19 s ≈ 35 min wi
 from __future__ import annotations
 
 import datetime
+import json
 import sys
 import time
 from pathlib import Path
 
 from experiments import fig1, fig4_5, fig6_7_table1, fig10
-from experiments.common import machine, markdown_table, parser
+from experiments.common import machine, markdown_table, metrics_table, parser
 from experiments.paper_numbers import CLAIMS, TABLE1
 from vhmpc_jax.io.results import read_run
 from vhmpc_jax.metrics import hausdorff
@@ -31,7 +32,7 @@ def report(out: Path, r1: dict, r45: dict, t1: dict, r10: dict, meta: dict) -> s
         "",
         f"Command: `{meta['command']}`  ",
         f"Machine: {meta['machine']}  ",
-        f"Date: {meta['date']}; wall time {meta['wall_s']:.0f} s.",
+        f"Date: {meta['date']}; wall time {meta['wall_s']:.0f} s. {meta.get('table_note', '')}",
         "",
         "Every number below was written by this command into the run directories beside this",
         "file (`summary.json` per run); the figures are redrawn from those files.",
@@ -40,33 +41,7 @@ def report(out: Path, r1: dict, r45: dict, t1: dict, r10: dict, meta: dict) -> s
         "",
         f"Paper: {CLAIMS['fig1']}",
         "",
-        markdown_table(
-            [
-                "N",
-                "goal",
-                "collided",
-                "time to goal (s)",
-                "solves",
-                "RMS κ (1/m)",
-                "RMS κ en route",
-                "min clearance (m)",
-                "path (m)",
-            ],
-            [
-                [
-                    k,
-                    v["reached_goal"],
-                    v["collided"],
-                    v["time_to_goal_s"],
-                    v["num_solves"],
-                    v["rms_curvature"],
-                    v["rms_curvature_en_route"],
-                    v["min_clearance_m"],
-                    v["path_length_m"],
-                ]
-                for k, v in r1.items()
-            ],
-        ),
+        metrics_table(r1, "N"),
         "",
     ]
     f1 = out / "fig1"
@@ -80,35 +55,7 @@ def report(out: Path, r1: dict, r45: dict, t1: dict, r10: dict, meta: dict) -> s
         "",
         f"Paper: {CLAIMS['fig4']} {CLAIMS['fig5']}",
         "",
-        markdown_table(
-            [
-                "controller",
-                "goal",
-                "collided",
-                "time to goal (s)",
-                "RMS κ (1/m)",
-                "RMS κ en route",
-                "min clearance (m)",
-                "path (m)",
-                "safeFun",
-                "mean solve (ms)",
-            ],
-            [
-                [
-                    k,
-                    v["reached_goal"],
-                    v["collided"],
-                    v["time_to_goal_s"],
-                    v["rms_curvature"],
-                    v["rms_curvature_en_route"],
-                    v["min_clearance_m"],
-                    v["path_length_m"],
-                    v["safe_fun"],
-                    v["mean_solve_ms"],
-                ]
-                for k, v in r45.items()
-            ],
-        ),
+        metrics_table(r45),
         "",
     ]
     f45 = out / "fig4_5"
@@ -215,30 +162,9 @@ def report(out: Path, r1: dict, r45: dict, t1: dict, r10: dict, meta: dict) -> s
         "",
         "## Fig. 10: real-world scenario in simulation (paper_real robot: 0.1 m/s, T = 0.5 s)",
         "",
-        markdown_table(
-            [
-                "goal",
-                "collided",
-                "time to goal (s)",
-                "solves",
-                "RMS κ (1/m)",
-                "RMS κ en route",
-                "min clearance (m)",
-                "horizons used",
-            ],
-            [
-                [
-                    r10["reached_goal"],
-                    r10["collided"],
-                    r10["time_to_goal_s"],
-                    r10["num_solves"],
-                    r10["rms_curvature"],
-                    r10["rms_curvature_en_route"],
-                    r10["min_clearance_m"],
-                    str(r10["horizons_used"]),
-                ]
-            ],
-        ),
+        metrics_table(r10),
+        "",
+        f"Horizons used: {r10['N vary']['horizons_used']}.",
         "",
         "![fig10](fig10/fig10.png)",
         "",
@@ -265,6 +191,11 @@ def main(argv=None) -> int:
     ap.add_argument("--starts", type=int, default=20, help="evaluation starts for Table 1 (1..20)")
     ap.add_argument("--jobs", type=int, default=1, help="parallel workers for Table 1")
     ap.add_argument("--table-mode", choices=("fixed", "realtime"), default="realtime")
+    ap.add_argument(
+        "--reuse-table",
+        action="store_true",
+        help="take Table 1 from OUT/table1/table1.json of an earlier run instead of re-running it",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     t0 = time.time()
@@ -274,19 +205,29 @@ def main(argv=None) -> int:
     r45 = fig4_5.run(out / "fig4_5")
     print("Fig. 10 ...", flush=True)
     r10 = fig10.run(out / "fig10")
-    print(
-        f"Fig. 6-7 / Table 1 ({args.starts} starts, {args.table_mode} mode, {args.jobs} jobs) ...",
-        flush=True,
-    )
-    t1 = fig6_7_table1.run(out / "table1", args.starts, args.jobs, args.table_mode)
+    saved = out / "table1" / "table1.json"
+    if args.reuse_table:
+        if not saved.exists():
+            ap.error(f"--reuse-table: {saved} does not exist; run without --reuse-table first")
+        table = json.loads(saved.read_text())
+        t1, starts, table_mode = table["table"], table["starts"], table["mode"]
+        table_note = f"Table 1 reused from {saved} (measured on {table['machine']})."
+    else:
+        print(
+            f"Fig. 6-7 / Table 1 ({args.starts} starts, {args.table_mode} mode, {args.jobs} jobs) ...",
+            flush=True,
+        )
+        t1 = fig6_7_table1.run(out / "table1", args.starts, args.jobs, args.table_mode)
+        starts, table_mode, table_note = args.starts, args.table_mode, ""
     meta = {
         "command": "python -m experiments.reproduce_paper "
         + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": machine(),
         "date": datetime.date.today().isoformat(),
         "wall_s": time.time() - t0,
-        "starts": args.starts,
-        "table_mode": args.table_mode,
+        "starts": starts,
+        "table_mode": table_mode,
+        "table_note": table_note,
     }
     text = report(out, r1, r45, t1, r10, meta)
     (out / "REPORT.md").write_text(text)
