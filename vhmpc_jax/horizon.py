@@ -18,7 +18,6 @@ Algorithm 1, as in the authors' released code: obstacle j triggers when
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -42,9 +41,37 @@ class Plan(NamedTuple):
         return int(self.U.shape[0])
 
 
-def expanded_horizon(rule: HorizonRule, size: float, n_max: int) -> int:
-    """min(ceil(largeHorizon · size), N_max) for an obstacle of ``size`` m."""
-    return min(int(math.ceil(rule.large_per_size * size - _CEIL_SLACK)), n_max)
+def expanded_horizons(xp, large_per_size, sizes, n_min, n_max):
+    """Horizon each obstacle asks for: clip(ceil(largeHorizon · size), N_min, N_max).
+
+    ``xp`` is ``numpy`` or ``jax.numpy``; ``large_per_size`` may be a traced value.
+    """
+    return xp.clip(xp.ceil(large_per_size * sizes - _CEIL_SLACK), n_min, n_max).astype(xp.int32)
+
+
+def expanded_horizon(rule: HorizonRule, size: float, n_max: int, n_min: int = 1) -> int:
+    """min(ceil(largeHorizon · size), N_max) for one obstacle of ``size`` m (at least ``n_min``)."""
+    return int(expanded_horizons(np, rule.large_per_size, np.asarray(size), n_min, n_max))
+
+
+def algorithm1(xp, dist, prev_dist, sizes, valid, k, large_per_size, n_min, n_max, last=False):
+    """Algorithm 1 on arrays (one definition for NumPy and JAX): the horizon for this step.
+
+    ``dist``, ``prev_dist``, ``sizes`` and ``valid`` have one entry per obstacle slot
+    (``valid`` False for padding). At the first step pass ``prev_dist = -inf``: nothing is
+    approaching. ``k`` and ``large_per_size`` may be traced; ``last`` (static) picks the
+    released code's rule (last triggered obstacle wins) instead of the largest horizon.
+    """
+    if dist.shape[-1] == 0:
+        return xp.asarray(n_min, dtype=xp.int32)
+    triggered = valid & (dist <= k * sizes) & (dist < prev_dist)
+    n_j = expanded_horizons(xp, large_per_size, sizes, n_min, n_max)
+    if last:
+        idx = xp.max(xp.where(triggered, xp.arange(dist.shape[-1]), -1))
+        chosen = n_j[xp.maximum(idx, 0)]
+    else:
+        chosen = xp.max(xp.where(triggered, n_j, n_min))
+    return xp.where(xp.any(triggered), chosen, n_min).astype(xp.int32)
 
 
 def select_horizon(
@@ -55,43 +82,49 @@ def select_horizon(
     n_min: int,
     n_max: int,
 ) -> int:
-    """Algorithm 1: the horizon for this step.
+    """Algorithm 1 for the reference loop: the horizon for this step, a Python int.
 
     ``dist`` and ``prev_dist`` are the robot centre's distances to each obstacle now and
     at the previous control step (``None`` at the first step: nothing is approaching).
     """
-    if prev_dist is None:
-        return n_min
-    chosen: int | None = None
-    for d, d_prev, s in zip(dist, prev_dist, sizes, strict=True):
-        if d <= rule.k * s and d < d_prev:
-            n_j = max(n_min, expanded_horizon(rule, s, n_max))
-            if rule.multi_obstacle == "last" or chosen is None:
-                chosen = n_j
-            else:
-                chosen = max(chosen, n_j)
-    return n_min if chosen is None else chosen
+    dist = np.asarray(dist, dtype=float)
+    prev = np.full_like(dist, -np.inf) if prev_dist is None else np.asarray(prev_dist, dtype=float)
+    n = algorithm1(
+        np,
+        dist,
+        prev,
+        np.asarray(sizes, dtype=float),
+        np.ones(dist.shape, bool),
+        rule.k,
+        rule.large_per_size,
+        n_min,
+        n_max,
+        last=rule.multi_obstacle == "last",
+    )
+    return int(n)
+
+
+def carry_over(xp, X, U, m, n_out, steps):
+    """The previous plan (valid up to horizon ``m``) shifted by ``steps`` and fitted to ``n_out``.
+
+    Entry i of the result is U[min(i + steps, m − 1)] and X[min(i + steps, m)]: shifting
+    repeats the last element, a shorter horizon keeps the front, a longer one pads with
+    the last element, exactly the paper's rule. One definition for NumPy (the reference,
+    arrays of length ``n_out``) and JAX (padded arrays, ``n_out = N_max``, ``m`` traced).
+    """
+    iu = xp.minimum(xp.arange(n_out) + steps, m - 1)
+    ix = xp.minimum(xp.arange(n_out + 1) + steps, m)
+    return X[ix], U[iu]
 
 
 def shift(plan: Plan, steps: int = 1) -> Plan:
     """Advance a plan by ``steps`` periods, repeating its last state and control."""
-    if steps <= 0:
-        return Plan(plan.X.copy(), plan.U.copy())
-    steps = min(steps, plan.horizon)
-    X = np.concatenate([plan.X[steps:], np.repeat(plan.X[-1:], steps, axis=0)])
-    U = np.concatenate([plan.U[steps:], np.repeat(plan.U[-1:], steps, axis=0)])
-    return Plan(X, U)
+    return Plan(*carry_over(np, plan.X, plan.U, plan.horizon, plan.horizon, max(steps, 0)))
 
 
 def resize(plan: Plan, n: int) -> Plan:
     """Fit a plan to horizon ``n``: shorter keeps the front, longer pads with the last element."""
-    m = plan.horizon
-    if n <= m:
-        return Plan(plan.X[: n + 1].copy(), plan.U[:n].copy())
-    pad = n - m
-    X = np.concatenate([plan.X, np.repeat(plan.X[-1:], pad, axis=0)])
-    U = np.concatenate([plan.U, np.repeat(plan.U[-1:], pad, axis=0)])
-    return Plan(X, U)
+    return Plan(*carry_over(np, plan.X, plan.U, plan.horizon, n, 0))
 
 
 def cold_start(x0: np.ndarray, n: int) -> Plan:
@@ -104,6 +137,6 @@ def warm_start(prev: Plan | None, x0: np.ndarray, n: int, steps: int) -> Plan:
     """Initial guess for this step: the previous plan shifted, resized to ``n``, with X_0 = x0."""
     if prev is None:
         return cold_start(x0, n)
-    guess = resize(shift(prev, steps), n)
-    guess.X[0] = x0
-    return guess
+    X, U = carry_over(np, prev.X, prev.U, prev.horizon, n, max(steps, 0))
+    X[0] = x0
+    return Plan(X, U)

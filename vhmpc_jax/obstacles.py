@@ -87,13 +87,47 @@ def circle_sd(ops: Ops, px: Any, py: Any, cx: Any, cy: Any, r: Any) -> Any:
     return ops.sqrt(dx * dx + dy * dy + EPS * EPS) - EPS - r
 
 
-def signed_distance(ops: Ops, kind: Kind, params: Any, px: Any, py: Any) -> Any:
-    """sd of (px, py) to one obstacle of a static ``kind`` with (possibly symbolic) params."""
+def signed_distance(ops: Ops, kind: Kind | Any, params: Any, px: Any, py: Any) -> Any:
+    """sd of (px, py) to one obstacle with (possibly symbolic) params.
+
+    ``kind`` is a static name (``"box"``/``"circle"``) or a (possibly traced) code from
+    :data:`KIND_CODES`, as in padded JAX obstacle arrays.
+    """
+    if not isinstance(kind, str):
+        return signed_distance_coded(ops, kind, params, px, py)
     if kind == "box":
         return box_sd(ops, px, py, params[0], params[1], params[2], params[3])
     if kind == "circle":
         return circle_sd(ops, px, py, params[0], params[1], params[2])
     raise ValueError(f"unknown obstacle kind {kind!r}; expected 'box' or 'circle'")
+
+
+def signed_distance_coded(ops: Ops, code: Any, params: Any, px: Any, py: Any) -> Any:
+    """sd to one obstacle whose kind is a (possibly traced) code from :data:`KIND_CODES`.
+
+    Both distances are evaluated and one is selected, so padded obstacle arrays of mixed
+    kinds share one compiled function.
+    """
+    box = box_sd(ops, px, py, params[0], params[1], params[2], params[3])
+    circle = circle_sd(ops, px, py, params[0], params[1], params[2])
+    return ops.where(code == KIND_CODES["box"], box, circle)
+
+
+def pack(obstacles: tuple[Obstacle, ...], capacity: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Obstacles padded to a static ``capacity``: codes (C,), params (C, 4), valid (C,).
+
+    Padding slots are far-away unit circles marked invalid (masked out everywhere).
+    """
+    if len(obstacles) > capacity:
+        raise ValueError(f"{len(obstacles)} obstacles exceed the capacity {capacity}")
+    codes = np.ones(capacity, dtype=np.int32)
+    params = np.tile(np.array([1e6, 1e6, 1.0, 0.0]), (capacity, 1))
+    valid = np.zeros(capacity, dtype=bool)
+    for i, ob in enumerate(obstacles):
+        codes[i] = KIND_CODES[ob.kind]
+        params[i] = ob.params
+        valid[i] = True
+    return codes, params, valid
 
 
 def distances(obstacles: tuple[Obstacle, ...], p: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ class Ops:
     maximum: Callable[[Any, Any], Any]
     minimum: Callable[[Any, Any], Any]
     stack: Callable[[list], Any]
+    where: Callable[[Any, Any, Any], Any]
 
     def min_of(self, items: list) -> Any:
         out = items[0]
@@ -49,6 +50,7 @@ NUMPY = Ops(
     maximum=np.maximum,
     minimum=np.minimum,
     stack=lambda items: np.stack(items),
+    where=np.where,
 )
 
 
@@ -65,6 +67,7 @@ def casadi_ops() -> Ops:
         maximum=ca.fmax,
         minimum=ca.fmin,
         stack=lambda items: ca.vertcat(*items),
+        where=ca.if_else,
     )
 
 
@@ -81,4 +84,5 @@ def jax_ops() -> Ops:
         maximum=jnp.maximum,
         minimum=jnp.minimum,
         stack=lambda items: jnp.stack(items),
+        where=jnp.where,
     )

@@ -98,7 +98,7 @@ def reachable_horizons(robot: RobotConfig, scenario: Scenario, spec: ControllerS
         return [spec.horizon]
     out = {robot.horizon_min}
     for ob in scenario.obstacles:
-        out.add(max(robot.horizon_min, expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max)))
+        out.add(expanded_horizon(robot.horizon_rule, ob.size, robot.horizon_max, robot.horizon_min))
     return sorted(out)
 
 
