@@ -1,0 +1,189 @@
+"""The JAX solver and closed loop: shared definitions, masks, one trace, agreement with IPOPT."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vhmpc_jax import problem
+from vhmpc_jax.horizon import algorithm1, carry_over, warm_start
+from vhmpc_jax.loop import batched
+from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+from vhmpc_jax.metrics import hausdorff
+from vhmpc_jax.obstacles import pack
+from vhmpc_jax.ops import NUMPY
+from vhmpc_jax.solvers import jaxmpc
+from vhmpc_jax.solvers.ipopt import IpoptMPC
+
+N_MAX, CAP = 20, 4
+
+
+def _obs(scenario):
+    codes, params, valid = pack(scenario.obstacles, CAP)
+    return jaxmpc.Obstacles(jnp.asarray(codes), jnp.asarray(params), jnp.asarray(valid))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    d=st.lists(st.floats(-0.5, 3.0), min_size=3, max_size=3),
+    dp=st.lists(st.floats(-0.5, 3.0), min_size=3, max_size=3),
+    sizes=st.lists(st.floats(0.1, 3.0), min_size=3, max_size=3),
+    valid=st.lists(st.booleans(), min_size=3, max_size=3),
+    k=st.floats(0.1, 2.0),
+    big=st.floats(1.0, 15.0),
+    last=st.booleans(),
+)
+def test_algorithm1_is_one_function_for_numpy_and_jax(d, dp, sizes, valid, k, big, last):
+    args = [np.array(d), np.array(dp), np.array(sizes), np.array(valid)]
+    ref = algorithm1(np, *args, k, big, 2, 20, last=last)
+    out = jax.jit(lambda *a: algorithm1(jnp, *a, k, big, 2, 20, last=last))(*map(jnp.asarray, args))
+    assert int(out) == int(ref)
+
+
+@settings(max_examples=60, deadline=None)
+@given(m=st.integers(1, 20), n=st.integers(1, 20), steps=st.integers(0, 1), seed=st.integers(0, 99))
+def test_padded_warm_start_equals_the_references(m, n, steps, seed):
+    # The padded JAX carry-over (length N_MAX, traced m) holds the reference's guess in its
+    # first n entries.
+    rng = np.random.default_rng(seed)
+    X, U = rng.normal(size=(N_MAX + 1, 3)), rng.normal(size=(N_MAX, 2))
+    from vhmpc_jax.horizon import Plan
+
+    ref = warm_start(Plan(X[: m + 1], U[:m]), X[0], n, steps)
+    Xp, Up = jax.jit(lambda X, U, m: carry_over(jnp, X, U, m, N_MAX, steps))(X, U, m)
+    assert np.array_equal(np.asarray(Up)[:n], ref.U)
+    assert np.array_equal(np.asarray(Xp)[1 : n + 1], ref.X[1:])
+
+
+@pytest.mark.parametrize("cbf", [False, True])
+def test_masked_problem_equals_the_unpadded_one_for_every_horizon(evaluation, robot, cbf):
+    w = batched.weights(robot, robot.cbf_gamma if cbf else 1.0)
+    obs = _obs(evaluation)
+    goal = np.array(evaluation.goal)
+    gamma = robot.cbf_gamma if cbf else None
+    rng = np.random.default_rng(5)
+    U = rng.uniform(-0.5, 0.5, size=(N_MAX, 2))
+    x0 = np.array([1.0, 1.0, 0.3])
+    X = np.asarray(jaxmpc.rollout(w, jnp.asarray(x0), jnp.asarray(U)))
+    obj = jax.jit(lambda n: jaxmpc.objective(w, jnp.asarray(X), jnp.asarray(U), jnp.asarray(goal), n))
+    cons = jax.jit(lambda n: jaxmpc.constraint_values(w, obs, jnp.asarray(X), jnp.asarray(U), n))
+    for n in range(2, N_MAX + 1):
+        expected = sum(problem.stage_cost(NUMPY, X[k], U[k], goal, robot.q, robot.r) for k in range(n))
+        expected += problem.terminal_cost(NUMPY, X[n], goal, robot.p)
+        assert float(obj(n)) == pytest.approx(expected, rel=1e-12)
+        c, act = map(np.asarray, cons(n))
+        ref = [
+            [
+                problem.obstacle_constraint(
+                    NUMPY, ob.kind, ob.params, X[k], X[k + 1], robot.robot_radius, gamma
+                )
+                for ob in evaluation.obstacles
+            ]
+            for k in range(n)
+        ]
+        assert np.allclose(c[:n, :3], ref, atol=1e-12)
+        assert act[:n, :3].all() and not act[n:].any() and not act[:, 3].any()
+
+
+def test_one_trace_serves_every_horizon_obstacle_layout_and_constraint_kind(train, evaluation, robot):
+    traces = 0
+
+    def f(x0, n, obs, gamma, U0):
+        nonlocal traces
+        traces += 1
+        return jaxmpc.rollout(batched.weights(robot, gamma), x0, U0)
+
+    g = jax.jit(f)
+    for scenario in (train, evaluation):
+        for n in (2, 9, 20):
+            for gamma in (1.0, 0.3):
+                g(jnp.zeros(3), jnp.int32(n), _obs(scenario), jnp.float64(gamma), jnp.zeros((N_MAX, 2)))
+    assert traces == 1
+
+
+def _ipopt_problems(scenario, robot, n, cbf, every):
+    """Problems along IPOPT's own closed loop, each with the warm start IPOPT used."""
+    ep = run_episode(scenario, robot, ControllerSpec(n, cbf=cbf))
+    solver = IpoptMPC(robot, scenario.obstacles, cbf=cbf)
+    goal = np.array(scenario.goal)
+    out, prev = [], None
+    for i, x in enumerate(ep.x):
+        guess = warm_start(prev, x, n, 1)
+        res = solver.solve(x, goal, guess)
+        prev = res.plan
+        if i % every == 3:
+            out.append((x, guess, res))
+    return out
+
+
+def test_open_loop_solutions_agree_with_ipopt(train, evaluation, robot):
+    # The issue's open-loop tolerances (cost gap median 0.5 %, 95th percentile 2 %,
+    # violation 1 mm, first control 0.02) on a small sample: every problem must meet the
+    # gap and violation bounds, and the first control must agree in all but one.
+    opt = jaxmpc.Options()
+    # One compilation for all three configurations: everything but the options is traced.
+    solve_batch = jax.jit(
+        jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
+    )
+    rows = []
+    for scenario, n, cbf in ((train, 10, False), (evaluation, 16, False), (evaluation, 10, True)):
+        w = batched.weights(robot, robot.cbf_gamma if cbf else 1.0)
+        obs = _obs(scenario)
+        goal = jnp.asarray(scenario.goal)
+        probs = _ipopt_problems(scenario, robot, n, cbf, every=25)
+        x0 = jnp.asarray(np.array([p[0] for p in probs]))
+        U0 = np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs])
+        sol = solve_batch(w, obs, x0, goal, jnp.int32(n), jnp.asarray(U0), jnp.zeros((N_MAX, CAP)), opt)
+        for i, (_, _, res) in enumerate(probs):
+            Xr = np.vstack([res.plan.X, np.repeat(res.plan.X[-1:], N_MAX - n, 0)])
+            Ur = np.vstack([res.plan.U, np.zeros((N_MAX - n, 2))])
+            j_ref = float(jaxmpc.objective(w, jnp.asarray(Xr), jnp.asarray(Ur), goal, n))
+            rows.append(
+                (
+                    float(sol.cost[i]) / j_ref - 1,
+                    float(sol.violation[i]),
+                    np.abs(np.asarray(sol.U[i, 0]) - res.plan.U[0]).max(),
+                )
+            )
+    gaps, viol, du = map(np.array, zip(*rows, strict=True))
+    assert len(rows) >= 20
+    assert np.median(np.abs(gaps)) <= 5e-3 and np.all(np.abs(gaps) <= 2e-2), gaps
+    assert np.all(viol <= 1e-3), viol
+    assert np.sum(du > 0.02) <= 1, du
+
+
+@pytest.fixture(scope="module")
+def runner(robot):
+    st_ = batched.Static(
+        steps=300,
+        n_max=N_MAX,
+        n_min=2,
+        last_rule=False,
+        goal_tolerance=robot.goal_tolerance,
+        collision_tolerance=robot.collision_tolerance,
+        solver=jaxmpc.Options(),
+    )
+    return batched.make_runner(robot, st_)
+
+
+def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, train, evaluation, robot):
+    a = batched.episode_params(train, robot, None, False, CAP)
+    b = batched.episode_params(evaluation, robot, 10, True, CAP)
+    ab = runner(jax.tree.map(jnp.asarray, batched.stack([a, b])))
+    aa = runner(jax.tree.map(jnp.asarray, batched.stack([a, a])))
+    for field in ("x", "u", "horizon", "status", "steps"):
+        assert np.array_equal(np.asarray(getattr(ab, field))[0], np.asarray(getattr(aa, field))[1]), field
+    for i, (scenario, spec) in enumerate(
+        ((train, ControllerSpec(None)), (evaluation, ControllerSpec(10, cbf=True)))
+    ):
+        ref = run_episode(scenario, robot, spec)
+        active = np.asarray(ab.active[i])
+        pts = np.vstack([np.asarray(ab.x[i])[active, :2], np.asarray(ab.x_final[i])[None, :2]])
+        assert bool(ab.reached_goal[i]) and not bool(ab.collided[i])
+        assert hausdorff(pts, ref.points) <= 0.05
+        assert abs(int(ab.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
+        assert sorted(set(np.asarray(ab.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))

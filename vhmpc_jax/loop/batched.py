@@ -1,0 +1,246 @@
+"""The closed loop in JAX: one episode as a fixed-length ``lax.scan``, batched at the edge.
+
+Notation
+--------
+S      : static number of control steps (ceil(time_limit_max / T))
+N      : static padded horizon N_max;  C : static obstacle capacity
+x      : plant state (3,);  plan X (N+1, 3), U (N, 2) valid up to the horizon in use
+params : EpisodeParams, every value traced (start, goal, obstacles, Algorithm 1's
+         threshold and expanded horizon, a fixed horizon or −1 for Algorithm 1, CBF γ)
+
+The loop mirrors :func:`vhmpc_jax.loop.reference.run_episode` step for step (fixed plant
+mode): goal check, time limit, Algorithm 1 (:func:`vhmpc_jax.horizon.algorithm1`), warm
+start (:func:`vhmpc_jax.horizon.carry_over`, the multipliers carried the same way), the
+solve (:mod:`vhmpc_jax.solvers.jaxmpc`), RK4 plant step, collision check. A finished
+episode freezes under a mask; a failed solve (NaN or violated constraints) applies the
+shifted previous plan, as the reference's fallback, and is flagged in ``status``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vhmpc_jax.config import RobotConfig, Scenario
+from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.horizon import algorithm1, carry_over
+from vhmpc_jax.obstacles import pack, signed_distance
+from vhmpc_jax.ops import jax_ops
+from vhmpc_jax.problem import SolveStatus
+from vhmpc_jax.solvers import jaxmpc
+
+OPS = jax_ops()
+
+
+class EpisodeParams(NamedTuple):
+    """One episode's inputs, all arrays (a leading batch axis when vmapped)."""
+
+    start: jax.Array  # (3,)
+    goal: jax.Array  # (3,)
+    codes: jax.Array  # (C,) obstacle kind codes
+    params: jax.Array  # (C, 4)
+    valid: jax.Array  # (C,) bool
+    time_limit: jax.Array  # () s
+    k: jax.Array  # () Algorithm 1's k (per metre of size)
+    large_per_size: jax.Array  # () Algorithm 1's largeHorizon (per metre of size)
+    fixed_horizon: jax.Array  # () int32; −1 selects Algorithm 1
+    gamma: jax.Array  # () CBF γ; 1.0 is the plain constraint
+
+
+class Trace(NamedTuple):
+    """Per-step records (S, ...) and the episode's outcome."""
+
+    x: jax.Array  # (S, 3) state at each solve
+    u: jax.Array  # (S, 2) command of each solve
+    horizon: jax.Array  # (S,) int32
+    status: jax.Array  # (S,) int32 SolveStatus
+    active: jax.Array  # (S,) bool: a solve happened at this step
+    violation: jax.Array  # (S,) largest obstacle-constraint violation of each solve, m
+    x_final: jax.Array  # (3,)
+    steps: jax.Array  # () number of solves
+    reached_goal: jax.Array  # () bool
+    collided: jax.Array  # () bool
+    timed_out: jax.Array  # () bool
+
+
+class Static(NamedTuple):
+    """Sizes and settings fixed at compile time."""
+
+    steps: int
+    n_max: int
+    n_min: int
+    last_rule: bool
+    goal_tolerance: float
+    collision_tolerance: float
+    solver: jaxmpc.Options
+
+
+def weights(robot: RobotConfig, gamma) -> jaxmpc.Weights:
+    f = jnp.asarray
+    return jaxmpc.Weights(
+        f(robot.q),
+        f(robot.r),
+        f(robot.p),
+        f(robot.u_min),
+        f(robot.u_max),
+        f(robot.period),
+        f(robot.robot_radius),
+        f(gamma),
+    )
+
+
+def _distances(p: EpisodeParams, x):
+    d = jax.vmap(lambda c, q: signed_distance(OPS, c, q, x[0], x[1]))(p.codes, p.params)
+    return jnp.where(p.valid, d, jnp.inf)
+
+
+def _sizes(p: EpisodeParams):
+    a, b = p.params[:, 2], p.params[:, 3]
+    return jnp.where(p.codes == 0, 2.0 * jnp.sqrt(a * a + b * b), 2.0 * a)
+
+
+def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
+    """Run one closed-loop episode (fixed plant mode); pure, jit- and vmap-able."""
+    w = weights(robot, p.gamma)
+    obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
+    N, C = st.n_max, p.codes.shape[0]
+    T = robot.period
+    sizes = _sizes(p)
+    dtype = p.start.dtype
+
+    class Carry(NamedTuple):
+        x: jax.Array
+        X: jax.Array
+        U: jax.Array
+        lam: jax.Array
+        n_prev: jax.Array
+        has_prev: jax.Array
+        prev_dist: jax.Array
+        done: jax.Array
+        reached: jax.Array
+        collided: jax.Array
+        steps: jax.Array
+
+    def body(c: Carry, i):
+        t = i * T
+        at_goal = jnp.linalg.norm(c.x - p.goal) <= st.goal_tolerance
+        out_of_time = t >= p.time_limit - 1e-9
+        solve_now = ~c.done & ~at_goal & ~out_of_time
+        dist = _distances(p, c.x)
+        n_var = algorithm1(
+            jnp,
+            dist,
+            c.prev_dist,
+            sizes,
+            p.valid,
+            p.k,
+            p.large_per_size,
+            st.n_min,
+            st.n_max,
+            last=st.last_rule,
+        )
+        n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
+        Xg, Ug = carry_over(jnp, c.X, c.U, jnp.maximum(c.n_prev, 1), N, 1)
+        lam_g = c.lam[jnp.minimum(jnp.arange(N) + 1, jnp.maximum(c.n_prev, 1) - 1)]
+        Ug = jnp.where(c.has_prev, Ug, 0.0)
+        lam_g = jnp.where(c.has_prev, lam_g, 0.0)
+        sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver)
+        Xg = jaxmpc.rollout(w, c.x, jnp.clip(Ug, w.u_min, w.u_max))
+        U_use = jnp.where(sol.ok, sol.U, Ug)
+        X_use = jnp.where(sol.ok, sol.X, Xg)
+        lam_use = jnp.where(sol.ok, sol.lam, lam_g)
+        status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
+        u = jnp.clip(U_use[0], w.u_min, w.u_max)
+        x_next = rk4_step(OPS, c.x, u, T)
+        clearance = jnp.min(_distances(p, x_next)) - robot.robot_radius
+        hit = solve_now & (clearance < -st.collision_tolerance)
+
+        keep = lambda new, old: jnp.where(solve_now, new, old)  # noqa: E731
+        new = Carry(
+            x=keep(x_next, c.x),
+            X=keep(X_use, c.X),
+            U=keep(U_use, c.U),
+            lam=keep(lam_use, c.lam),
+            n_prev=keep(n, c.n_prev),
+            has_prev=c.has_prev | solve_now,
+            prev_dist=keep(dist, c.prev_dist),
+            done=c.done | at_goal | out_of_time | hit,
+            reached=c.reached | (~c.done & at_goal),
+            collided=c.collided | hit,
+            steps=c.steps + solve_now.astype(jnp.int32),
+        )
+        rec = (
+            c.x,
+            u,
+            jnp.where(solve_now, n, 0),
+            status,
+            solve_now,
+            jnp.where(solve_now, sol.violation, 0.0),
+        )
+        return new, rec
+
+    init = Carry(
+        x=p.start,
+        X=jnp.zeros((N + 1, 3), dtype),
+        U=jnp.zeros((N, 2), dtype),
+        lam=jnp.zeros((N, C), dtype),
+        n_prev=jnp.asarray(st.n_min, jnp.int32),
+        has_prev=jnp.asarray(False),
+        prev_dist=jnp.full((C,), -jnp.inf, dtype),
+        done=jnp.asarray(False),
+        reached=jnp.asarray(False),
+        collided=jnp.asarray(False),
+        steps=jnp.asarray(0, jnp.int32),
+    )
+    final, (xs, us, ns, status, active, viol) = jax.lax.scan(body, init, jnp.arange(st.steps))
+    # The last step may still be running at S: it counts as a timeout, as in the reference.
+    return Trace(
+        xs,
+        us,
+        ns,
+        status,
+        active,
+        viol,
+        final.x,
+        final.steps,
+        final.reached,
+        final.collided,
+        ~final.reached & ~final.collided,
+    )
+
+
+def episode_params(
+    scenario: Scenario,
+    robot: RobotConfig,
+    horizon: int | None,
+    cbf: bool,
+    capacity: int,
+) -> EpisodeParams:
+    """NumPy inputs for one episode (stack several along a new axis to batch them)."""
+    codes, params, valid = pack(scenario.obstacles, capacity)
+    rule = robot.horizon_rule
+    return EpisodeParams(
+        start=np.asarray(scenario.start, float),
+        goal=np.asarray(scenario.goal, float),
+        codes=codes,
+        params=params,
+        valid=valid,
+        time_limit=np.asarray(scenario.time_limit, float),
+        k=np.asarray(rule.k, float),
+        large_per_size=np.asarray(rule.large_per_size, float),
+        fixed_horizon=np.asarray(-1 if horizon is None else horizon, np.int32),
+        gamma=np.asarray(robot.cbf_gamma if cbf else 1.0, float),
+    )
+
+
+def stack(items: list[EpisodeParams]) -> EpisodeParams:
+    """Stack episode inputs along a new leading batch axis."""
+    return EpisodeParams(*(np.stack(f) for f in zip(*items, strict=True)))
+
+
+def make_runner(robot: RobotConfig, st: Static):
+    """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace."""
+    return jax.jit(jax.vmap(lambda p: episode(robot, st, p)))
