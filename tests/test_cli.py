@@ -133,3 +133,21 @@ def test_reproduce_paper_writes_the_report(tmp_path):
     table = json.loads((tmp_path / "table1" / "table1.json").read_text())["table"]
     assert set(table) == {"N = 2", "N = 10", "N = 10 (barrier)", "N = 20", "N vary"}
     assert all(row["reached_goal"] == 1 and row["collided"] == 0 for row in table.values())
+
+
+def test_simulate_with_the_jax_solver_writes_the_same_files(tmp_path):
+    scenario = str(CONFIG_DIR / "scenarios" / "paper_train.toml")
+    proc, out = _simulate(tmp_path, "--scenario", scenario, "--solver", "jax", "--horizon", "var")
+    assert proc.returncode == 0, proc.stderr
+    jax_summary = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(jax_summary) and jax_summary["solver"] == "jax"
+    assert (out / "run.png").exists() and (out / "trajectory.csv").exists()
+    ref_proc, ref_out = _simulate(
+        tmp_path / "ref", "--scenario", scenario, "--solver", "ipopt", "--horizon", "var"
+    )
+    assert ref_proc.returncode == 0
+    ref = json.loads((ref_out / "summary.json").read_text())
+    assert jax_summary["num_solves"] == ref["num_solves"] and jax_summary["horizons"] == ref["horizons"]
+    assert jax_summary["safe_fun"] == pytest.approx(ref["safe_fun"], rel=0.01)
+    bad, _ = _simulate(tmp_path / "bad", "--scenario", scenario, "--solver", "jax", "--mode", "realtime")
+    assert bad.returncode == 2 and "fixed plant mode only" in bad.stderr

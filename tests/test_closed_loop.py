@@ -123,3 +123,16 @@ def test_realtime_evaluation_starts_reach_the_goal(robot, spec):
         s = run_episode(scenario, robot, dataclasses.replace(spec, mode="realtime")).summary
         assert s["reached_goal"] and not s["collided"], (scenario.start, s)
         assert s["min_clearance_m"] > -robot.collision_tolerance
+
+
+def test_fixed_mode_real_time_fun_comes_from_the_timing_model(train, robot):
+    from vhmpc_jax.loop.reference import timing_model
+
+    ep = run_episode(train, robot, ControllerSpec(None))
+    s = ep.summary
+    model = timing_model()
+    expected = len(ep.horizon) / sum(model.a + model.b * n for n in ep.horizon)
+    assert s["modelled_solves_per_s"] == pytest.approx(expected, rel=1e-12)
+    assert s["real_time_fun"] == pytest.approx(robot.objectives.c1 - expected, rel=1e-12)
+    again = run_episode(train, robot, ControllerSpec(None)).summary
+    assert again["real_time_fun"] == s["real_time_fun"]  # deterministic, unlike solves_per_s

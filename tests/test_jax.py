@@ -187,3 +187,32 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         assert hausdorff(pts, ref.points) <= 0.05
         assert abs(int(ab.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
         assert sorted(set(np.asarray(ab.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
+
+
+def test_batch_is_sharded_over_devices_and_padding_is_dropped(tmp_path):
+    # Two (virtual) CPU devices in a fresh process; 3 episodes are padded to 4 and sharded.
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import jax, jax.numpy as jnp, numpy as np
+        from vhmpc_jax.config import load_robot, load_scenario, CONFIG_DIR
+        from vhmpc_jax.loop import batched
+        from vhmpc_jax.solvers import jaxmpc
+        assert len(jax.devices()) == 2
+        robot = load_robot()
+        sc = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
+        st = batched.Static(12, 4, 2, False, 0.1, 0.005, jaxmpc.Options(n_max=4, iters=8))
+        starts = [sc.with_start((0.0, 3.0 + 0.1 * i, 0.0)) for i in range(3)]
+        ps = [batched.episode_params(s, robot, 2, False, 1) for s in starts]
+        out = batched.make_runner(robot, st)(jax.tree.map(jnp.asarray, batched.stack(ps)))
+        assert out.x.shape == (3, 12, 3), out.x.shape
+        assert np.allclose(np.asarray(out.x)[:, 0, 1], [3.0, 3.1, 3.2])
+        print("ok")
+        """
+    )
+    env = {**__import__("os").environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]

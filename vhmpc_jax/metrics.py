@@ -100,3 +100,22 @@ def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
     b = np.asarray(b, dtype=float)[:, :2]
     d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
     return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+
+
+def spearman(a, b) -> float:
+    """Spearman rank correlation of two equal-length samples (ties get average ranks)."""
+
+    def ranks(x):
+        x = np.asarray(x, dtype=float)
+        order = np.argsort(x, kind="mergesort")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        for v in np.unique(x):  # average ranks over ties
+            tie = x == v
+            r[tie] = r[tie].mean()
+        return r
+
+    ra, rb = ranks(a), ranks(b)
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from vhmpc_jax.config import ConfigError, load_robot, load_scenario
+from vhmpc_jax.config import ConfigError, check_compatible, load_robot, load_scenario
 
 
 def _horizon(text: str) -> int | None:
@@ -33,7 +33,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--robot", default=None, help="robot/controller TOML (default configs/robot/paper_sim.toml)"
     )
-    ap.add_argument("--solver", choices=("ipopt",), default="ipopt", help="MPC backend")
+    ap.add_argument(
+        "--solver",
+        choices=("ipopt", "jax"),
+        default="ipopt",
+        help="MPC backend: the CasADi/IPOPT reference or the batched JAX solver (fixed mode only)",
+    )
     ap.add_argument(
         "--horizon",
         type=_horizon,
@@ -83,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"(horizon_min/horizon_max of {robot.source}), got {args.horizon}"
             )
         robot = robot.with_rule(args.threshold, args.large_horizon)
+        if args.solver == "jax" and args.mode != "fixed":
+            raise ConfigError("--mode realtime: the JAX solver runs the fixed plant mode only (for now)")
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -94,7 +101,13 @@ def main(argv: list[str] | None = None) -> int:
 
     spec = ControllerSpec(horizon=args.horizon, cbf=args.cbf, mode=args.mode)
     try:
-        episode = run_episode(scenario, robot, spec)
+        check_compatible(scenario, robot)
+        if args.solver == "jax":
+            from vhmpc_jax.loop.batched import run_scenarios
+
+            episode = run_scenarios(robot, [(scenario, args.horizon, args.cbf)])[0]
+        else:
+            episode = run_episode(scenario, robot, spec)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -145,7 +145,12 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
         Xg, Ug = carry_over(jnp, c.X, c.U, jnp.maximum(c.n_prev, 1), N, 1)
         lam_g = c.lam[jnp.minimum(jnp.arange(N) + 1, jnp.maximum(c.n_prev, 1) - 1)]
-        Ug = jnp.where(c.has_prev, Ug, 0.0)
+        # Stages beyond the previous horizon (a grown horizon) are padding. The reference
+        # pads X with the last state and U with the last control, which disagree; single
+        # shooting holds one of them, and takes the states' (the robot at rest there), the
+        # point IPOPT's multiple shooting starts its obstacle constraints from.
+        grown = jnp.arange(N)[:, None] >= jnp.maximum(c.n_prev, 1)
+        Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
         sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver)
         Xg = jaxmpc.rollout(w, c.x, jnp.clip(Ug, w.u_min, w.u_max))
@@ -242,5 +247,104 @@ def stack(items: list[EpisodeParams]) -> EpisodeParams:
 
 
 def make_runner(robot: RobotConfig, st: Static):
-    """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace."""
-    return jax.jit(jax.vmap(lambda p: episode(robot, st, p)))
+    """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace.
+
+    The batch axis is sharded over every visible device (``jax.sharding``); a batch is
+    padded with copies of its last episode up to a multiple of the device count and the
+    padding is dropped from the result. Under ``jax.distributed`` the devices of every
+    host take part.
+    """
+    fn = jax.vmap(lambda p: episode(robot, st, p))
+    devices = jax.devices()
+    if len(devices) == 1:
+        return jax.jit(fn)
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    jitted = jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
+
+    def run(params: EpisodeParams) -> Trace:
+        b = params.start.shape[0]
+        pad = (-b) % len(devices)
+        if pad:
+            params = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), params)
+        out = jitted(params)
+        return jax.tree.map(lambda a: a[:b], out)
+
+    return run
+
+
+def to_episode(
+    trace: Trace, index: int, scenario: Scenario, robot: RobotConfig, horizon: int | None, cbf: bool
+):
+    """Episode ``index`` of a batched trace as a reference :class:`Episode` (NumPy).
+
+    Metrics, files and figures then come from the same code as for IPOPT. The JAX loop
+    has no per-solve wall time, so ``solve_ms`` holds the timing model's τ(N).
+    """
+    from vhmpc_jax.loop.reference import ControllerSpec, Episode, summarize, timing_model
+
+    tr = jax.tree.map(lambda a: np.asarray(a)[index], trace)
+    m = tr.active
+    horizons = tr.horizon[m].astype(int)
+    steps = int(m.sum())
+    ep = Episode(
+        scenario=scenario,
+        robot=robot,
+        spec=ControllerSpec(horizon, cbf, "fixed"),
+        t=np.arange(steps) * robot.period,
+        x=tr.x[m],
+        u=tr.u[m],
+        horizon=horizons,
+        solve_ms=timing_model().solve_time(horizons.astype(float)) * 1e3,
+        status=tr.status[m],
+        ipopt_status=["" for _ in range(steps)],
+        x_final=tr.x_final,
+        t_final=steps * robot.period,
+        reached_goal=bool(tr.reached_goal),
+        collided=bool(tr.collided),
+        timed_out=bool(tr.timed_out),
+    )
+    ep.summary = summarize(ep) | {"solver": "jax", "max_violation_m": float(tr.violation[m].max(initial=0.0))}
+    return ep
+
+
+def run_scenarios(
+    robot: RobotConfig,
+    jobs: list[tuple[Scenario, int | None, bool]],
+    capacity: int | None = None,
+    solver: jaxmpc.Options | None = None,
+    rules: list[tuple[float, float]] | None = None,
+) -> list:
+    """Run (scenario, horizon, cbf) jobs in one batched call; returns reference Episodes.
+
+    ``rules`` optionally gives each job its own Algorithm 1 (k, largeHorizon) per unit size.
+    """
+    capacity = capacity or max(1, max(len(s.obstacles) for s, _, _ in jobs))
+    steps = max(int(np.ceil(s.time_limit / robot.period - 1e-9)) for s, _, _ in jobs)
+    st = Static(
+        steps,
+        robot.horizon_max,
+        robot.horizon_min,
+        robot.horizon_rule.multi_obstacle == "last",
+        robot.goal_tolerance,
+        robot.collision_tolerance,
+        solver or jaxmpc.Options(n_max=robot.horizon_max),
+    )
+    params = [episode_params(s, robot, n, cbf, capacity) for s, n, cbf in jobs]
+    if rules is not None:
+        params = [
+            p._replace(k=np.asarray(k, float), large_per_size=np.asarray(big, float))
+            for p, (k, big) in zip(params, rules, strict=True)
+        ]
+    trace = _runner(robot, st)(jax.tree.map(jnp.asarray, stack(params)))
+    return [to_episode(trace, i, s, robot, n, cbf) for i, (s, n, cbf) in enumerate(jobs)]
+
+
+_RUNNERS: dict = {}
+
+
+def _runner(robot: RobotConfig, st: Static):
+    key = (robot, st)
+    if key not in _RUNNERS:
+        _RUNNERS[key] = make_runner(robot, st)
+    return _RUNNERS[key]

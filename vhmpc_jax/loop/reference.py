@@ -35,6 +35,7 @@ from vhmpc_jax.horizon import Plan, cold_start, expanded_horizon, select_horizon
 from vhmpc_jax.obstacles import distances
 from vhmpc_jax.problem import SolveStatus, goal_error
 from vhmpc_jax.solvers.ipopt import IpoptMPC
+from vhmpc_jax.timing import TimingModel, load_timing
 
 Mode = Literal["fixed", "realtime"]
 
@@ -220,6 +221,16 @@ def run_episode(
     return ep
 
 
+_TIMING: list[TimingModel] = []
+
+
+def timing_model() -> TimingModel:
+    """The shipped solve-time model (configs/timing/default.json), read once."""
+    if not _TIMING:
+        _TIMING.append(load_timing())
+    return _TIMING[0]
+
+
 def summarize(ep: Episode) -> dict:
     """The run's metrics under the documented ``summary.json`` keys."""
     obj = ep.robot.objectives
@@ -229,6 +240,11 @@ def summarize(ep: Episode) -> dict:
     # realtime: simulated time is the sum of step times, so this is the paper's
     # mpciter / totalTime; fixed: the same solves per second of controller compute.
     solves_per_s = num / compute_s if compute_s > 0 else float("nan")
+    # realTimeFun: the measured rate in the real-time mode (the paper's measure); in the
+    # fixed mode the timing model's rate, so the objective is deterministic and the same
+    # for the IPOPT and the JAX loops.
+    modelled = timing_model().solves_per_s(ep.horizon)
+    rate = solves_per_s if ep.spec.mode == "realtime" else modelled
     counts = {s.name.lower(): int(np.sum(ep.status == int(s))) for s in SolveStatus}
     return {
         "scenario": ep.scenario.name,
@@ -248,7 +264,8 @@ def summarize(ep: Episode) -> dict:
         "rms_curvature_en_route": metrics.rms_curvature_en_route(pts, np.asarray(ep.scenario.goal)),
         "min_clearance_m": metrics.min_clearance(pts, ep.scenario.obstacles, ep.robot.robot_radius),
         "path_length_m": metrics.path_length(pts),
-        "real_time_fun": metrics.real_time_fun(solves_per_s, obj),
+        "modelled_solves_per_s": modelled,
+        "real_time_fun": metrics.real_time_fun(rate, obj),
         "safe_fun": metrics.safe_fun(pts, ep.scenario.obstacles, obj),
         "horizons": [int(n) for n in ep.horizon],
         "solve_status_counts": counts,
