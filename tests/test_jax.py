@@ -29,8 +29,9 @@ def _obs(scenario):
 
 @settings(max_examples=100, deadline=None)
 @given(
-    d=st.lists(st.floats(-0.5, 3.0), min_size=3, max_size=3),
-    dp=st.lists(st.floats(-0.5, 3.0), min_size=3, max_size=3),
+    # XLA flushes subnormal floats to zero on CPU; distances that small do not occur.
+    d=st.lists(st.floats(-0.5, 3.0, allow_subnormal=False), min_size=3, max_size=3),
+    dp=st.lists(st.floats(-0.5, 3.0, allow_subnormal=False), min_size=3, max_size=3),
     sizes=st.lists(st.floats(0.1, 3.0), min_size=3, max_size=3),
     valid=st.lists(st.booleans(), min_size=3, max_size=3),
     k=st.floats(0.1, 2.0),
