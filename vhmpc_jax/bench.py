@@ -6,8 +6,9 @@ batch size the batched JAX loop is compiled once (timed: ``compile_s``) and then
 episodes one after another in the same process. Writes ``bench.json`` with
 ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``, ``ratio_vs_ipopt`` (best
 batch over IPOPT), ``compile_s``, ``peak_rss_mb``, ``projected_search_s`` (10,050
-evaluations at the best rate), XLA's FLOP count per episode and the achieved GFLOP/s,
-and the machine. A benchmark, not a test: compare ratios measured in one run.
+evaluations at the best rate) and the machine. (XLA's cost analysis counts a loop body
+once, not per trip, so it gives no FLOP count per episode; that figure is not reported
+yet.) A benchmark, not a test: compare ratios measured in one run.
 """
 
 from __future__ import annotations
@@ -59,17 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         jaxmpc.Options(n_max=robot.horizon_max),
     )
     one = batched.episode_params(train, robot, None, False, 1)
-    rates, compile_s, flops = {}, {}, None
+    rates, compile_s = {}, {}
     for b in batches:
         params = jax.tree.map(jnp.asarray, batched.stack([one] * b))
         fn = jax.jit(jax.vmap(lambda p: batched.episode(robot, st, p)))
         t0 = time.perf_counter()
         compiled = fn.lower(params).compile()
         compile_s[b] = time.perf_counter() - t0
-        if flops is None:
-            cost = compiled.cost_analysis()
-            cost = cost[0] if isinstance(cost, list) else cost
-            flops = float(cost.get("flops", float("nan"))) / b if cost else float("nan")
         best = float("inf")
         for _ in range(args.repeats):
             t0 = time.perf_counter()
@@ -85,8 +82,6 @@ def main(argv: list[str] | None = None) -> int:
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "projected_search_s": PAPER_EVALUATIONS / best_rate,
-        "flops_per_episode_xla": flops,
-        "achieved_gflop_per_s": flops * best_rate / 1e9 if flops == flops else None,
         "machine": machine(),
         "devices": [str(d) for d in jax.devices()],
         "scenario": train.source,
