@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -12,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from vhmpc_jax.config import CONFIG_DIR, RobotConfig, Scenario
+from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import SavedRun, read_run, write_episode
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 
@@ -55,21 +54,10 @@ def run_jobs(
 
 
 def machine() -> str:
-    """A one-line description of this machine (CPU model, cores, Python, CasADi)."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """This machine in one line (CPU model, cores, Python) with the CasADi version."""
     import casadi
 
-    return (
-        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"CasADi {casadi.__version__} (IPOPT)"
-    )
+    return f"{describe()}, CasADi {casadi.__version__} (IPOPT)"
 
 
 def metric_row(run: SavedRun, keys: Sequence[str]) -> dict:

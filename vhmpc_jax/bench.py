@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vhmpc_jax.calibrate import machine
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
+from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "projected_search_s": PAPER_EVALUATIONS / best_rate,
-        "machine": machine(),
+        "machine": describe(),
         "devices": [str(d) for d in jax.devices()],
         "scenario": train.source,
         "steps_per_episode_static": steps,

@@ -15,23 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from vhmpc_jax.config import CONFIG_DIR, ConfigError, load_robot, load_scenario
+from vhmpc_jax.io.machine import describe
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.timing import fit
-
-
-def machine() -> str:
-    import os
-    import platform
-
-    cpu = platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"N = {n:2d}: median step {medians[-1] * 1e3:.3f} ms over {len(ep.solve_ms)} solves", flush=True
         )
-    model = fit(horizons, medians, machine())
+    model = fit(horizons, medians, describe())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     data = model.to_json() | {"horizons": horizons, "median_step_s": medians, "scenario": scenario.source}

@@ -28,6 +28,7 @@ import numpy as np
 
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.horizon import warm_start
+from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode, select_horizon
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a small subset (for tests)")
     args = ap.parse_args(argv)
     t0 = time.time()
-    result = {"machine": _machine(), "devices": [str(d) for d in jax.devices()]}
+    result = {"machine": describe(), "devices": [str(d) for d in jax.devices()]}
     print("open loop ...", flush=True)
     result["open_loop"] = open_loop(args.every, args.quick)
     print(json.dumps(result["open_loop"], indent=1), flush=True)
@@ -257,12 +258,6 @@ def main(argv: list[str] | None = None) -> int:
     path = write_json(result, Path(args.out) / "fidelity.json")
     print(f"wrote {path} ({result['wall_s']:.0f} s)")
     return 0
-
-
-def _machine() -> str:
-    from vhmpc_jax.calibrate import machine
-
-    return machine()
 
 
 if __name__ == "__main__":
