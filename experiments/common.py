@@ -60,10 +60,6 @@ def machine() -> str:
     return f"{describe()}, CasADi {casadi.__version__} (IPOPT)"
 
 
-def metric_row(run: SavedRun, keys: Sequence[str]) -> dict:
-    return {k: run.summary.get(k) for k in keys}
-
-
 def fmt(value, digits: int = 3) -> str:
     if value is None:
         return "–"
