@@ -51,10 +51,7 @@ class Obstacle:
     @property
     def size(self) -> float:
         """Algorithm 1's size(obs) in m: box diagonal, circle diameter (released code)."""
-        a, b = self.params[2], self.params[3]
-        if self.kind == "box":
-            return float(2.0 * np.hypot(a, b))
-        return float(2.0 * a)
+        return float(sizes(np, np.asarray(KIND_CODES[self.kind]), np.asarray(self.params)))
 
     def bounds(self) -> tuple[float, float, float, float]:
         """Axis-aligned extent (xmin, xmax, ymin, ymax) in m."""
@@ -67,6 +64,12 @@ class Obstacle:
         """sd of points ``p`` (..., 2) in m, NumPy."""
         p = np.asarray(p, dtype=float)
         return signed_distance(NUMPY, self.kind, self.params, p[..., 0], p[..., 1])
+
+
+def sizes(xp, codes, params):
+    """size(obs) of obstacles given as kind codes (...,) and params (..., 4), NumPy or JAX."""
+    a, b = params[..., 2], params[..., 3]
+    return xp.where(codes == KIND_CODES["box"], 2.0 * xp.sqrt(a * a + b * b), 2.0 * a)
 
 
 def box_sd(ops: Ops, px: Any, py: Any, cx: Any, cy: Any, hx: Any, hy: Any) -> Any:

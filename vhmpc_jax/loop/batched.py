@@ -28,6 +28,7 @@ from vhmpc_jax.config import RobotConfig, Scenario
 from vhmpc_jax.dynamics import rk4_step
 from vhmpc_jax.horizon import algorithm1, carry_over
 from vhmpc_jax.obstacles import pack, signed_distance
+from vhmpc_jax.obstacles import sizes as obstacle_sizes
 from vhmpc_jax.ops import jax_ops
 from vhmpc_jax.problem import SolveStatus
 from vhmpc_jax.solvers import jaxmpc
@@ -97,18 +98,13 @@ def _distances(p: EpisodeParams, x):
     return jnp.where(p.valid, d, jnp.inf)
 
 
-def _sizes(p: EpisodeParams):
-    a, b = p.params[:, 2], p.params[:, 3]
-    return jnp.where(p.codes == 0, 2.0 * jnp.sqrt(a * a + b * b), 2.0 * a)
-
-
 def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
     """Run one closed-loop episode (fixed plant mode); pure, jit- and vmap-able."""
     w = weights(robot, p.gamma)
     obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
     N, C = st.n_max, p.codes.shape[0]
     T = robot.period
-    sizes = _sizes(p)
+    sizes = obstacle_sizes(jnp, p.codes, p.params)
     dtype = p.start.dtype
 
     class Carry(NamedTuple):
