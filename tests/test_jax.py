@@ -217,3 +217,29 @@ def test_batch_is_sharded_over_devices_and_padding_is_dropped(tmp_path):
     env = {**__import__("os").environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
+    # The step of the N = 2 training loop where the robot meets the box face at full speed
+    # (the first whose IPOPT solution brakes): from IPOPT's own warm start the JAX solver
+    # returns IPOPT's braking first control, so the closed loops' parting there (docs/jax.md)
+    # comes from the warm start each loop carries, not from the solve.
+    ep = run_episode(train, robot, ControllerSpec(2))
+    braking = int(np.argmax(ep.u[:, 0] < 0.45))
+    solver = IpoptMPC(robot, train.obstacles)
+    goal = np.array(train.goal)
+    prev = None
+    for i in range(braking + 1):
+        guess = warm_start(prev, ep.x[i], 2, 1)
+        res = solver.solve(ep.x[i], goal, guess)
+        prev = res.plan
+    w = batched.weights(robot, 1.0)
+    U0 = np.vstack([guess.U, np.repeat(guess.U[-1:], N_MAX - 2, 0)])
+    sol = jax.jit(
+        lambda u: jaxmpc.solve(
+            w, _obs(train), jnp.asarray(ep.x[braking]), jnp.asarray(goal), 2, u, jnp.zeros((N_MAX, CAP))
+        )
+    )(jnp.asarray(U0))
+    assert res.plan.U[0, 0] < 0.45
+    assert np.allclose(np.asarray(sol.U[0]), res.plan.U[0], atol=1e-3)
+    assert float(sol.violation) <= 1e-6
