@@ -1,4 +1,4 @@
-"""The closed loop in JAX: one episode as a fixed-length ``lax.scan``, batched at the edge.
+"""The closed loop in JAX: one episode as a bounded ``lax.while_loop``, batched at the edge.
 
 Notation
 --------
@@ -196,7 +196,23 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         collided=jnp.asarray(False),
         steps=jnp.asarray(0, jnp.int32),
     )
-    final, (xs, us, ns, status, active, viol) = jax.lax.scan(body, init, jnp.arange(st.steps))
+    # A while loop rather than a scan: it stops once the episode is done (under vmap, once
+    # every episode of the batch is), instead of computing masked steps to S.
+    _, rec0 = jax.eval_shape(body, init, jnp.asarray(0))
+    bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
+
+    def w_cond(state):
+        i, c, _ = state
+        return (i < st.steps) & ~c.done
+
+    def w_body(state):
+        i, c, bufs = state
+        c, rec = body(c, i)
+        return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
+
+    _, final, (xs, us, ns, status, active, viol) = jax.lax.while_loop(
+        w_cond, w_body, (jnp.asarray(0), init, bufs)
+    )
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
         xs,
