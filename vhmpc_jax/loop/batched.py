@@ -12,8 +12,9 @@ The loop mirrors :func:`vhmpc_jax.loop.reference.run_episode` step for step (fix
 mode): goal check, time limit, Algorithm 1 (:func:`vhmpc_jax.horizon.algorithm1`), warm
 start (:func:`vhmpc_jax.horizon.carry_over`, the multipliers carried the same way), the
 solve (:mod:`vhmpc_jax.solvers.jaxmpc`), RK4 plant step, collision check. A finished
-episode freezes under a mask; a failed solve (NaN or violated constraints) applies the
-shifted previous plan, as the reference's fallback, and is flagged in ``status``.
+episode freezes under a mask; a failed solve (a non-finite solution) applies the shifted
+previous plan, as the reference's fallback, and is flagged in ``status``; each solve's
+constraint violation is recorded in ``violation``; collisions and timeouts are flags.
 """
 
 from __future__ import annotations
