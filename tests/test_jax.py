@@ -243,3 +243,35 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
     assert res.plan.U[0, 0] < 0.45
     assert np.allclose(np.asarray(sol.U[0]), res.plan.U[0], atol=1e-3)
     assert float(sol.violation) <= 1e-6
+
+
+def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
+    # A short episode near the box (10 steps, N_max = 4, 8 interior-point iterations per
+    # step) through the differentiable (scan) loop: d safeFun / d start-y by reverse mode
+    # against a central difference (h = 1e-5; the loop is smooth there: the same horizons
+    # and active sets on both sides). Tolerance 1e-4 relative covers the O(h²) error.
+    st_ = batched.Static(
+        10,
+        4,
+        2,
+        False,
+        robot.goal_tolerance,
+        robot.collision_tolerance,
+        jaxmpc.Options(n_max=4, iters=8),
+        early_stop=False,
+    )
+    p = jax.tree.map(
+        jnp.asarray, batched.episode_params(train.with_start((2.0, 4.3, 0.3)), robot, 2, False, 1)
+    )
+    obj = robot.objectives
+
+    def f(y0):
+        q = p._replace(start=p.start.at[1].set(y0))
+        return batched.safe_fun(batched.episode(robot, st_, q), q, obj.c2, obj.c3)
+
+    value, grad = jax.jit(jax.value_and_grad(f))(4.3)
+    fj = jax.jit(f)
+    h = 1e-5
+    fd = (fj(4.3 + h) - fj(4.3 - h)) / (2 * h)
+    assert np.isfinite(float(grad)) and float(value) > 0
+    assert float(grad) == pytest.approx(float(fd), rel=1e-4)

@@ -1,4 +1,4 @@
-"""The closed loop in JAX: one episode as a bounded ``lax.while_loop``, batched at the edge.
+"""The closed loop in JAX: one episode as a bounded loop over control steps, batched at the edge.
 
 Notation
 --------
@@ -78,6 +78,9 @@ class Static(NamedTuple):
     goal_tolerance: float
     collision_tolerance: float
     solver: jaxmpc.Options
+    # True: a while loop that stops when the batch is done (fast, forward only);
+    # False: a full-length scan, which reverse-mode autodiff (jax.grad) can go through.
+    early_stop: bool = True
 
 
 def weights(robot: RobotConfig, gamma) -> jaxmpc.Weights:
@@ -197,23 +200,25 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         collided=jnp.asarray(False),
         steps=jnp.asarray(0, jnp.int32),
     )
-    # A while loop rather than a scan: it stops once the episode is done (under vmap, once
-    # every episode of the batch is), instead of computing masked steps to S.
-    _, rec0 = jax.eval_shape(body, init, jnp.asarray(0))
-    bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
+    if st.early_stop:
+        # Stops once the episode is done (under vmap, once every episode of the batch is),
+        # instead of computing masked steps up to S.
+        _, rec0 = jax.eval_shape(body, init, jnp.asarray(0))
+        bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
 
-    def w_cond(state):
-        i, c, _ = state
-        return (i < st.steps) & ~c.done
+        def w_cond(state):
+            i, c, _ = state
+            return (i < st.steps) & ~c.done
 
-    def w_body(state):
-        i, c, bufs = state
-        c, rec = body(c, i)
-        return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
+        def w_body(state):
+            i, c, bufs = state
+            c, rec = body(c, i)
+            return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
 
-    _, final, (xs, us, ns, status, active, viol) = jax.lax.while_loop(
-        w_cond, w_body, (jnp.asarray(0), init, bufs)
-    )
+        _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
+    else:
+        final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
+    xs, us, ns, status, active, viol = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
         xs,
@@ -228,6 +233,18 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         final.collided,
         ~final.reached & ~final.collided,
     )
+
+
+def safe_fun(trace: Trace, p: EpisodeParams, c2: float, c3: float):
+    """The paper's safeFun of one traced episode, in JAX (as :func:`vhmpc_jax.metrics.safe_fun`).
+
+    Σ exp(−C2·d + C3) over the recorded points (every solve's state and the final state),
+    d the distance to the nearest obstacle boundary.
+    """
+    pts = jnp.concatenate([trace.x, trace.x_final[None]])
+    used = jnp.concatenate([trace.active, jnp.ones((1,), bool)])
+    d = jax.vmap(lambda x: jnp.min(_distances(p, x)))(pts)
+    return jnp.sum(jnp.where(used, jnp.exp(-c2 * d + c3), 0.0))
 
 
 def episode_params(

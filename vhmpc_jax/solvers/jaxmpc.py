@@ -188,7 +188,9 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         # Inertia correction: an indefinite system (far from a solution, e.g. from a cold
         # start at v = 0) is shifted well into the positive definite range, a damped step;
         # a positive definite one only by a small floor, keeping Newton's convergence.
-        lmin = jnp.linalg.eigvalsh(K)[0]
+        # The shift is a safeguard, not part of the solution map: no gradient through it
+        # (eigvalsh's derivative is undefined at the repeated eigenvalues of padded stages).
+        lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
         shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
         K = K + shift * jnp.eye(nu_)
         rhs = -grad_f + J.T @ (mu / s - sig * (gu - s))
@@ -196,8 +198,9 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         ds = J @ du + (gu - s)
         dz = mu / s - z - sig * ds
         # fraction to the boundary for s and z
-        a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / ds, 1.0), initial=1.0)
-        a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / dz, 1.0), initial=1.0)
+        # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
+        a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
+        a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
         a_s = jnp.clip(a_s, 0.0, 1.0)
         a_z = jnp.clip(a_z, 0.0, 1.0)
 
