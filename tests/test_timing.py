@@ -18,6 +18,11 @@ def test_fit_recovers_a_line():
     assert model.solves_per_s([2, 2]) == pytest.approx(1 / (1e-3 + 4e-4))
 
 
+def test_fit_never_makes_longer_horizons_cheaper():
+    model = fit([2, 6], [2e-3, 1e-3])  # noise: the longer horizon measured faster
+    assert model.b == 0.0 and model.a == pytest.approx(1.5e-3)
+
+
 def test_shipped_model_is_positive_and_increasing():
     model = load_timing()
     t = model.solve_time(np.arange(2, 21))

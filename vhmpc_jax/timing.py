@@ -49,10 +49,15 @@ class TimingModel:
 
 
 def fit(horizons, seconds, machine: str = "") -> TimingModel:
-    """Least-squares line τ(N) = a + b·N through measured (horizon, seconds) pairs."""
+    """Least-squares line τ(N) = a + b·N (with b ≥ 0) through measured (horizon, seconds) pairs."""
     n = np.asarray(horizons, dtype=float)
+    t = np.asarray(seconds, dtype=float)
     A = np.stack([np.ones_like(n), n], axis=1)
-    a, b = np.linalg.lstsq(A, np.asarray(seconds, dtype=float), rcond=None)[0]
+    a, b = np.linalg.lstsq(A, t, rcond=None)[0]
+    if b < 0:
+        # A longer horizon is never cheaper to solve; a negative slope is timing noise
+        # (seen with few horizons on a busy machine). Least squares with b = 0.
+        a, b = float(np.mean(t)), 0.0
     return TimingModel(float(a), float(b), machine)
 
 
