@@ -1,10 +1,18 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from vhmpc_jax.config import load_robot, load_scenario
+
+# On CI the drawn inputs are derandomized (the same examples every run, so a result
+# never depends on the draw); locally hypothesis explores new ones each run.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "configs" / "scenarios"
