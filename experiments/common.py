@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vhmpc_jax.config import CONFIG_DIR, RobotConfig, Scenario
+from vhmpc_jax.config import CONFIG_DIR, RobotConfig, Scenario, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
-from vhmpc_jax.io.results import SavedRun, read_run, write_episode
+from vhmpc_jax.io.plots import plot_paths
+from vhmpc_jax.io.results import SavedRun, read_run, write_episode, write_json
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 
 SCENARIOS = CONFIG_DIR / "scenarios"
@@ -108,10 +109,6 @@ def path_experiment(
     Returns the saved runs and, per controller label, the :data:`PATH_METRICS` and the
     horizons it used.
     """
-    from vhmpc_jax.config import load_robot, load_scenario
-    from vhmpc_jax.io.plots import plot_paths
-    from vhmpc_jax.io.results import write_json
-
     out = Path(out)
     scenario = load_scenario(SCENARIOS / scenario_file)
     robot = load_robot(ROBOTS / robot_file)

@@ -104,6 +104,17 @@ def select_horizon(
     return int(n)
 
 
+def carry_over_indices(xp, m, n_out, steps):
+    """Gather indices of :func:`carry_over`: states (n_out + 1,) and stages (n_out,).
+
+    Stage-indexed data other than controls (e.g. the JAX solver's multipliers) is carried
+    over with the stage indices, the same way.
+    """
+    ix = xp.minimum(xp.arange(n_out + 1) + steps, m)
+    iu = xp.minimum(xp.arange(n_out) + steps, m - 1)
+    return ix, iu
+
+
 def carry_over(xp, X, U, m, n_out, steps):
     """The previous plan (valid up to horizon ``m``) shifted by ``steps`` and fitted to ``n_out``.
 
@@ -112,8 +123,7 @@ def carry_over(xp, X, U, m, n_out, steps):
     the last element, exactly the paper's rule. One definition for NumPy (the reference,
     arrays of length ``n_out``) and JAX (padded arrays, ``n_out = N_max``, ``m`` traced).
     """
-    iu = xp.minimum(xp.arange(n_out) + steps, m - 1)
-    ix = xp.minimum(xp.arange(n_out + 1) + steps, m)
+    ix, iu = carry_over_indices(xp, m, n_out, steps)
     return X[ix], U[iu]
 
 

@@ -53,13 +53,6 @@ class Obstacle:
         """Algorithm 1's size(obs) in m: box diagonal, circle diameter (released code)."""
         return float(sizes(np, np.asarray(KIND_CODES[self.kind]), np.asarray(self.params)))
 
-    def bounds(self) -> tuple[float, float, float, float]:
-        """Axis-aligned extent (xmin, xmax, ymin, ymax) in m."""
-        cx, cy, a, b = self.params
-        if self.kind == "box":
-            return cx - a, cx + a, cy - b, cy + b
-        return cx - a, cx + a, cy - a, cy + a
-
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         """sd of points ``p`` (..., 2) in m, NumPy."""
         p = np.asarray(p, dtype=float)

@@ -21,7 +21,7 @@ class Ops:
     """Elementwise functions of one array library.
 
     ``stack(items)`` builds a vector from scalars (or a leading axis from arrays of
-    equal shape); ``min_of(items)`` is the elementwise minimum of several arrays.
+    equal shape).
     """
 
     name: str
@@ -33,12 +33,6 @@ class Ops:
     minimum: Callable[[Any, Any], Any]
     stack: Callable[[list], Any]
     where: Callable[[Any, Any, Any], Any]
-
-    def min_of(self, items: list) -> Any:
-        out = items[0]
-        for item in items[1:]:
-            out = self.minimum(out, item)
-        return out
 
 
 NUMPY = Ops(

@@ -4,13 +4,13 @@ Notation
 --------
 S      : static number of control steps (ceil(time_limit_max / T))
 N      : static padded horizon N_max;  C : static obstacle capacity
-x      : plant state (3,);  plan X (N+1, 3), U (N, 2) valid up to the horizon in use
+x      : plant state (3,);  plan U (N, 2) valid up to the horizon in use (single shooting: no state plan)
 params : EpisodeParams, every value traced (start, goal, obstacles, Algorithm 1's
          threshold and expanded horizon, a fixed horizon or −1 for Algorithm 1, CBF γ)
 
 The loop mirrors :func:`vhmpc_jax.loop.reference.run_episode` step for step (fixed plant
 mode): goal check, time limit, Algorithm 1 (:func:`vhmpc_jax.horizon.algorithm1`), warm
-start (:func:`vhmpc_jax.horizon.carry_over`, the multipliers carried the same way), the
+start (:func:`vhmpc_jax.horizon.carry_over_indices`, the multipliers carried the same way), the
 solve (:mod:`vhmpc_jax.solvers.jaxmpc`), RK4 plant step, collision check. A finished
 episode freezes under a mask; a failed solve (a non-finite solution) applies the shifted
 previous plan, as the reference's fallback, and is flagged in ``status``; each solve's
@@ -27,7 +27,7 @@ import numpy as np
 
 from vhmpc_jax.config import RobotConfig, Scenario
 from vhmpc_jax.dynamics import rk4_step
-from vhmpc_jax.horizon import algorithm1, carry_over
+from vhmpc_jax.horizon import algorithm1, carry_over_indices
 from vhmpc_jax.obstacles import pack, signed_distance
 from vhmpc_jax.obstacles import sizes as obstacle_sizes
 from vhmpc_jax.ops import jax_ops
@@ -113,7 +113,6 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
 
     class Carry(NamedTuple):
         x: jax.Array
-        X: jax.Array
         U: jax.Array
         lam: jax.Array
         n_prev: jax.Array
@@ -143,8 +142,9 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
             last=st.last_rule,
         )
         n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
-        Xg, Ug = carry_over(jnp, c.X, c.U, jnp.maximum(c.n_prev, 1), N, 1)
-        lam_g = c.lam[jnp.minimum(jnp.arange(N) + 1, jnp.maximum(c.n_prev, 1) - 1)]
+        # Single shooting needs only the controls (and the multipliers) of the previous plan.
+        _, iu = carry_over_indices(jnp, jnp.maximum(c.n_prev, 1), N, 1)
+        Ug, lam_g = c.U[iu], c.lam[iu]
         # Stages beyond the previous horizon (a grown horizon) are padding. The reference
         # pads X with the last state and U with the last control, which disagree; single
         # shooting holds one of them, and takes the states' (the robot at rest there), the
@@ -153,9 +153,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
         sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver)
-        Xg = jaxmpc.rollout(w, c.x, jnp.clip(Ug, w.u_min, w.u_max))
         U_use = jnp.where(sol.ok, sol.U, Ug)
-        X_use = jnp.where(sol.ok, sol.X, Xg)
         lam_use = jnp.where(sol.ok, sol.lam, lam_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
         u = jnp.clip(U_use[0], w.u_min, w.u_max)
@@ -166,7 +164,6 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         keep = lambda new, old: jnp.where(solve_now, new, old)  # noqa: E731
         new = Carry(
             x=keep(x_next, c.x),
-            X=keep(X_use, c.X),
             U=keep(U_use, c.U),
             lam=keep(lam_use, c.lam),
             n_prev=keep(n, c.n_prev),
@@ -189,7 +186,6 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
 
     init = Carry(
         x=p.start,
-        X=jnp.zeros((N + 1, 3), dtype),
         U=jnp.zeros((N, 2), dtype),
         lam=jnp.zeros((N, C), dtype),
         n_prev=jnp.asarray(st.n_min, jnp.int32),
