@@ -90,6 +90,59 @@ def test_masked_problem_equals_the_unpadded_one_for_every_horizon(evaluation, ro
         assert act[:n, :3].all() and not act[n:].any() and not act[:, 3].any()
 
 
+_AUTODIFF = {}
+
+
+def _autodiff_reference(robot, scenario):
+    """c, J, ∇f and the Lagrangian's Hessian by differentiating through the whole rollout."""
+
+    def ref(gamma, x0, n, U, z):
+        w = batched.weights(robot, gamma)
+        obs, goal = _obs(scenario), jnp.asarray(scenario.goal)
+        m, _ = jaxmpc.masks(n, N_MAX)
+        act = (m[:, None] & obs.valid[None, :]).reshape(-1)
+
+        def f(u):
+            Uk = u.reshape(N_MAX, 2)
+            return jaxmpc.objective(w, jaxmpc.rollout(w, x0, Uk), Uk, goal, n)
+
+        def g(u):
+            Uk = u.reshape(N_MAX, 2)
+            c, _ = jaxmpc.constraint_values(w, obs, jaxmpc.rollout(w, x0, Uk), Uk, n)
+            return jnp.where(act, c.reshape(-1), 1.0)
+
+        u, zz = U.reshape(-1), jnp.where(act, z.reshape(-1), 0.0)
+        hess = jax.hessian(lambda v: f(v) - jnp.dot(zz, g(v)))(u)
+        return g(u), jax.jacfwd(g)(u), f(u), jax.grad(f)(u), hess
+
+    def fast(gamma, x0, n, U, z):
+        w = batched.weights(robot, gamma)
+        return jaxmpc.derivatives(w, _obs(scenario), x0, jnp.asarray(scenario.goal), n, U, z)
+
+    return jax.jit(ref), jax.jit(fast)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), cbf=st.booleans(), which=st.booleans())
+def test_stagewise_derivatives_equal_autodiff_through_the_rollout(train, evaluation, robot, seed, n, cbf, which):
+    # The solver's Jacobian, gradient and exact Hessian come from per-stage derivatives, the
+    # adjoint and the sensitivities; they must be the derivatives of the whole problem
+    # (tolerance: float64 rounding of sums over 20 stages).
+    scenario = evaluation if which else train
+    if scenario.name not in _AUTODIFF:
+        _AUTODIFF[scenario.name] = _autodiff_reference(robot, scenario)
+    ref, fast = _AUTODIFF[scenario.name]
+    rng = np.random.default_rng(seed)
+    x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
+    U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
+    z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
+    gamma = robot.cbf_gamma if cbf else 1.0
+    d = fast(gamma, x0, n, U, z)
+    for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), ref(gamma, x0, n, U, z), strict=True):
+        scale = 1.0 + float(jnp.max(jnp.abs(want)))
+        assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
+
+
 def test_one_trace_serves_every_horizon_obstacle_layout_and_constraint_kind(train, evaluation, robot):
     traces = 0
 

@@ -122,6 +122,82 @@ def constraint_values(w: Weights, obs: Obstacles, X, U, n):
     return c, m[:, None] & obs.valid[None, :]
 
 
+class Derivatives(NamedTuple):
+    """First and second derivatives of the single-shooting problem at one control sequence."""
+
+    c: jax.Array  # (N·C,) constraint values, inactive rows set to 1 (always satisfied)
+    J: jax.Array  # (N·C, 2N) their Jacobian, inactive rows 0
+    f: jax.Array  # () the objective
+    grad_f: jax.Array  # (2N,)
+    hess_l: jax.Array  # (2N, 2N) Hessian of f − zᵀc, the Lagrangian's
+
+
+def derivatives(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> Derivatives:
+    """Stage-wise derivatives of the problem at U, the multipliers z (N, C) in the Lagrangian.
+
+    Differentiating through the whole rollout (``jax.jacfwd``/``jax.hessian`` of f and c)
+    costs one rollout per control; the problem's stage structure gives the same numbers
+    from per-stage derivatives of (x_k, u_k) ↦ (RK4, c_k, ℓ_k), each with 5 inputs:
+
+    - sensitivities S_k = ∂x_k/∂u by S_0 = 0, S_{k+1} = A_k S_k + B_k E_k (E_k selects u_k),
+      and Z_k = [S_k; E_k], so the constraint Jacobian is ∂c_k/∂(x,u) · Z_k;
+    - the adjoint p_N = t_N ∇φ(x_N), p_k = ∇_x ℓ^L_k + t_k ∇φ(x_k) + A_kᵀ p_{k+1}, with
+      ℓ^L_k = m_k ℓ_k − z_k·c_k, gives ∇_{u_k}(f − zᵀc) = ∇_u ℓ^L_k + B_kᵀ p_{k+1};
+    - the exact Hessian of the Lagrangian in the controls is
+      Σ_k Z_kᵀ ∇²(ℓ^L_k + p_{k+1}·RK4)(x_k, u_k) Z_k + S_nᵀ ∇²φ S_n.
+    """
+    N = U.shape[0]
+    C = obs.codes.shape[0]
+    m, t = masks(n, N)
+    act = m[:, None] & obs.valid[None, :]
+    zm = jnp.where(act, z, 0.0)
+    X = rollout(w, x0, U)
+    Y = jnp.concatenate([X[:-1], U], axis=1)  # (N, 5)
+
+    def parts(y):
+        x, u = y[:3], y[3:]
+        return step(w, x, u), stage_constraints(w, obs, x, u), problem.stage_cost(OPS, x, u, goal, w.q, w.r)
+
+    def terminal(x):
+        return problem.terminal_cost(OPS, x, goal, w.p)
+
+    c = jax.vmap(lambda y: parts(y)[1])(Y)  # (N, C)
+    Fy, Cy, Ly = jax.vmap(jax.jacfwd(parts))(Y)  # (N,3,5), (N,C,5), (N,5)
+    phi_x = jax.vmap(jax.grad(terminal))(X)  # (N+1, 3)
+    ly = m[:, None] * Ly - jnp.einsum("kc,kcy->ky", zm, Cy)  # ∇ℓ^L_k (N, 5)
+    A, B = Fy[:, :, :3], Fy[:, :, 3:]
+
+    def back(p_next, inp):
+        a, lx, tk, px = inp
+        return lx + tk * px + a.T @ p_next, p_next
+
+    _, p_next = jax.lax.scan(back, t[-1] * phi_x[-1], (A, ly[:, :3], t[:-1], phi_x[:-1]), reverse=True)
+    grad_l = (ly[:, 3:] + jnp.einsum("kij,ki->kj", B, p_next)).reshape(-1)
+
+    def stage_lagrangian(y, mk, zk, pk):
+        f1, ck, lk = parts(y)
+        return mk * lk - jnp.dot(zk, ck) + jnp.dot(pk, f1)
+
+    H = jax.vmap(jax.hessian(stage_lagrangian))(Y, m.astype(Y.dtype), zm, p_next)  # (N, 5, 5)
+    E = jnp.eye(2 * N, dtype=Y.dtype).reshape(N, 2, 2 * N)
+
+    def fwd(S, inp):
+        a, b, e = inp
+        return a @ S + b @ e, S
+
+    S_last, S = jax.lax.scan(fwd, jnp.zeros((3, 2 * N), Y.dtype), (A, B, E))
+    Z = jnp.concatenate([S, E], axis=1)  # (N, 5, 2N)
+    S_all = jnp.concatenate([S, S_last[None]])  # (N+1, 3, 2N)
+    S_t = jnp.einsum("k,kij->ij", t.astype(Y.dtype), S_all)
+    x_t = t.astype(Y.dtype) @ X
+    hess = jnp.einsum("kyi,kyj->ij", Z, jnp.einsum("kyz,kzj->kyj", H, Z))
+    hess = hess + S_t.T @ jax.hessian(terminal)(x_t) @ S_t
+    J = jnp.where(act[:, :, None], jnp.einsum("kcy,kyj->kcj", Cy, Z), 0.0).reshape(N * C, 2 * N)
+    grad_f = grad_l + J.T @ zm.reshape(-1)
+    f = objective(w, X, U, goal, n)
+    return Derivatives(jnp.where(act, c, 1.0).reshape(-1), J, f, grad_f, hess)
+
+
 class Options(NamedTuple):
     """Static settings of the primal-dual interior-point solver (:func:`solve`)."""
 
@@ -173,16 +249,19 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
     z = jnp.concatenate([zc, jnp.zeros(2 * nu_)])
     z = jnp.maximum(z, opt.mu0 / s)
     mu = jnp.asarray(opt.mu0, u.dtype)
+    d_rows = N * obs.codes.shape[0]
+    eye = jnp.eye(nu_, dtype=u.dtype)
 
     def merit(u, s, mu):
         return f(u) - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(g(u) - s))
 
     def body(i, carry):
         u, s, z, mu = carry
-        gu = g(u)
-        J = jax.jacfwd(g)(u)
-        grad_f = jax.grad(f)(u)
-        W = jax.hessian(lambda v: f(v) - jnp.dot(z, g(v)))(u)
+        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), z[: d_rows].reshape(N, -1))
+        gu = jnp.concatenate([d.c, u - lo, hi - u])
+        J = jnp.concatenate([d.J, eye, -eye])
+        grad_f = d.grad_f
+        W = d.hess_l  # the bound rows are linear: no Hessian term from their duals
         sig = z / s
         K = W + J.T @ (sig[:, None] * J)
         # Inertia correction: an indefinite system (far from a solution, e.g. from a cold
@@ -192,7 +271,7 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         # (eigvalsh's derivative is undefined at the repeated eigenvalues of padded stages).
         lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
         shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
-        K = K + shift * jnp.eye(nu_)
+        K = K + shift * eye
         rhs = -grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
         ds = J @ du + (gu - s)
@@ -212,7 +291,8 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
         ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
         b = jnp.argmin(ms)
-        keep = ms[b] < merit(u, s, mu)
+        m0 = d.f - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(gu - s))
+        keep = ms[b] < m0
         alpha = jnp.asarray(opt.alphas, u.dtype)[b]
         u = jnp.where(keep, us[b], u)
         s = jnp.where(keep, ss[b], s)
