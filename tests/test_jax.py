@@ -124,7 +124,9 @@ def _autodiff_reference(robot, scenario):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), cbf=st.booleans(), which=st.booleans())
-def test_stagewise_derivatives_equal_autodiff_through_the_rollout(train, evaluation, robot, seed, n, cbf, which):
+def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
+    train, evaluation, robot, seed, n, cbf, which
+):
     # The solver's Jacobian, gradient and exact Hessian come from per-stage derivatives, the
     # adjoint and the sensitivities; they must be the derivatives of the whole problem
     # (tolerance: float64 rounding of sums over 20 stages).

@@ -257,7 +257,7 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
 
     def body(i, carry):
         u, s, z, mu = carry
-        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), z[: d_rows].reshape(N, -1))
+        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), z[:d_rows].reshape(N, -1))
         gu = jnp.concatenate([d.c, u - lo, hi - u])
         J = jnp.concatenate([d.J, eye, -eye])
         grad_f = d.grad_f
