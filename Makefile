@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-slow test-all reproduce lint venv clean
+.PHONY: demo tune-paper test test-slow test-all reproduce lint venv clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "vhmpc_jax needs Python >= 3.11; set PYTHON=python3.11 (or newer)")'
@@ -15,9 +15,14 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-## The main job: the paper's evaluation scenario, variable horizon beside N = 2/10/20 and CBF.
+## The main job: NSGA-II tuning on the JAX simulator, IPOPT validation, then the evaluation
+## scenario with the tuned rule beside N = 2/10/20 and CBF (runs/demo/REPORT.md).
 demo: $(STAMP)
-	$(PY) -m experiments.fig4_5 --out runs/demo
+	$(PY) -m experiments.main_job --out runs/demo
+
+## The paper's full-size search (population 50, 200 generations; hours on a 2-core CPU).
+tune-paper: $(STAMP)
+	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
 ## The default test suite (slow tests excluded; < 2 min on 2 cores).
 test: $(STAMP)

@@ -1,0 +1,238 @@
+"""The NSGA-II tuner: configuration, determinism, kill-and-resume, selection, grid, outputs."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vhmpc_jax.config import ConfigError
+from vhmpc_jax.tune.config import load_tune_config
+from vhmpc_jax.tune.report import front, select
+from vhmpc_jax.tune.search import COLUMNS, make_algorithm, pymoo_problem, ranks, run_search
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNE = ROOT / "configs" / "tune"
+# The IPOPT evaluator needs no compilation, which keeps the search-logic tests short; the
+# JAX evaluator is the subject of the end-to-end test.
+SMALL = dict(population=4, generations=2, solver="ipopt", workers=1)
+
+
+def _cfg(**kw):
+    return load_tune_config(TUNE / "demo.toml").with_overrides(**(SMALL | kw))
+
+
+MEASURED = "solves_per_s"  # the IPOPT evaluator's wall-clock rate: not deterministic
+
+
+def _csv(path: Path) -> list[dict]:
+    """Rows of a CSV, without the measured wall-clock column."""
+    with open(path) as fh:
+        return [{k: v for k, v in row.items() if k != MEASURED} for row in csv.DictReader(fh)]
+
+
+def _deterministic(history: np.ndarray) -> np.ndarray:
+    return np.delete(history, COLUMNS.index(MEASURED), axis=1)
+
+
+def test_paper_config_has_the_papers_settings():
+    cfg = load_tune_config(TUNE / "paper.toml")
+    assert (cfg.population, cfg.generations, cfg.evaluations) == (50, 200, 10_050)
+    assert (cfg.crossover_prob, cfg.crossover_eta, cfg.mutation_prob, cfg.mutation_eta) == (
+        1.0,
+        2.0,
+        0.4,
+        5.0,
+    )
+    assert cfg.threshold == (0.2, 3.0) and cfg.large_horizon == (2, 20)
+    assert cfg.solver == "jax" and cfg.mode == "fixed"
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[search]\npopulation = 2\n", "key 'search.population': expected an integer ≥ 4, got 2"),
+        ("[search]\nthreshold = [3.0, 1.0]\n", "key 'search.threshold': expected [min, max]"),
+        (
+            "[search]\nlarge_horizon = [2, 40]\n",
+            "key 'search.large_horizon': expected [min, max], two integers",
+        ),
+        ("[operators]\nmutation_prob = 1.5\n", "key 'operators.mutation_prob': expected a probability"),
+        ("[search]\npopulaton = 8\n", "unknown key 'search.populaton'"),
+        ('mode = "realtime"\n', "'realtime' needs solver = 'ipopt'"),
+    ],
+)
+def test_bad_tune_config_is_refused_with_the_file_and_key(tmp_path, text, message):
+    head = (
+        f'robot = "{ROOT}/configs/robot/paper_sim.toml"\n'
+        f'scenario = "{ROOT}/configs/scenarios/paper_train.toml"\n'
+    )
+    path = tmp_path / "bad.toml"
+    path.write_text(head + text)
+    with pytest.raises(ConfigError) as err:
+        load_tune_config(path)
+    assert str(path) in str(err.value) and message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_the_horizon_variable_alone_is_rounded_in_every_offspring(seed):
+    cfg = _cfg(seed=seed, population=8)
+    problem = pymoo_problem(cfg)
+    alg = make_algorithm(cfg)
+    alg.setup(problem, termination=("n_gen", 5), seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        pop = alg.ask()
+        X = pop.get("X")
+        assert np.array_equal(X[:, 1], np.round(X[:, 1]))
+        assert np.all((X[:, 1] >= 2) & (X[:, 1] <= 20)) and np.all((X[:, 0] >= 0.2) & (X[:, 0] <= 3.0))
+        # the distance stays continuous (not rounded to integers)
+        assert not np.array_equal(X[:, 0], np.round(X[:, 0]))
+        from pymoo.core.evaluator import Evaluator
+        from pymoo.problems.static import StaticProblem
+
+        Evaluator().eval(StaticProblem(problem, F=rng.uniform(size=(len(X), 2))), pop)
+        alg.tell(infills=pop)
+
+
+def test_selection_rule_on_a_hand_made_front():
+    F = np.array([[-400.0, 30.0], [-380.0, 23.0], [-360.0, 21.5], [-300.0, 21.0], [-390.0, 21.9]])
+    # rank-1 members with safeFun < 22: rows 2, 3, 4; the best realTimeFun among them is row 4
+    assert select(np.zeros((5, 2)), F, 22.0) == 4
+    assert select(np.zeros((5, 2)), F, 21.2) == 3
+    assert select(np.zeros((5, 2)), F, 20.0) is None
+    assert list(ranks(np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))) == [1, 1, 2, 3]
+
+
+def test_same_seed_gives_identical_runs_and_a_new_seed_another(tmp_path):
+    a = run_search(_cfg(seed=3), tmp_path / "a", resume=False, progress=False)
+    b = run_search(_cfg(seed=3), tmp_path / "b", resume=False, progress=False)
+    c = run_search(_cfg(seed=4), tmp_path / "c", resume=False, progress=False)
+    assert np.array_equal(_deterministic(a.history), _deterministic(b.history)) and np.array_equal(
+        a.pop_X, b.pop_X
+    )
+    assert not np.array_equal(a.history[:, 1:3], c.history[:, 1:3])
+    assert len(a.history) == 4 * 3  # population × (generations + 1): the batch never shrinks
+    assert np.array_equal(a.history[:, 2], np.round(a.history[:, 2]))
+
+
+def _tune_cmd(out: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "vhmpc_jax.tune",
+        "--config",
+        str(TUNE / "demo.toml"),
+        "--out",
+        str(out),
+        "--pop",
+        "4",
+        "--generations",
+        "4",
+        "--solver",
+        "ipopt",
+        "--seed",
+        "7",
+        "--no-validate",
+        "--no-progress",
+        *extra,
+    ]
+
+
+def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    subprocess.run(_tune_cmd(full), check=True, capture_output=True, timeout=600)
+    # SIGKILL once the second generation's checkpoint exists (mid-run, no cleanup).
+    proc = subprocess.Popen(_tune_cmd(cut), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while not (cut / "checkpoints" / "1").is_dir():
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert len(_csv(cut / "evaluations.csv")) < len(_csv(full / "evaluations.csv"))
+    # Without --resume the directory is refused and left as it is.
+    before = (cut / "evaluations.csv").read_bytes()
+    refused = subprocess.run(_tune_cmd(cut), capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "pass --resume" in refused.stderr
+    assert (cut / "evaluations.csv").read_bytes() == before
+    subprocess.run(_tune_cmd(cut, "--resume"), check=True, capture_output=True, timeout=600)
+    assert _csv(cut / "evaluations.csv") == _csv(full / "evaluations.csv")
+    assert _csv(cut / "pareto.csv") == _csv(full / "pareto.csv")
+
+
+def test_resuming_under_another_configuration_is_refused_and_nothing_is_overwritten(tmp_path):
+    out = tmp_path / "run"
+    run_search(_cfg(seed=1, generations=1), out, resume=False, progress=False)
+    files = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(ConfigError, match="refusing to resume"):
+        run_search(_cfg(seed=2, generations=1), out, resume=True, progress=False)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == files
+
+
+def test_grid_front_dominates_or_equals_the_nsga_front(tmp_path):
+    # A small decision space: 5 distances × 3 horizons. Objectives are piecewise constant
+    # in the distance (the switch happens at a control step), so every NSGA-II front member
+    # is matched or beaten by a grid front member up to 1 % (the distance resolution).
+    from vhmpc_jax.tune.report import grid_search
+
+    cfg = _cfg(seed=5, generations=2, threshold=(0.6, 1.2), large_horizon=(14, 16), grid_distances=5)
+    stt = run_search(cfg, tmp_path / "g", resume=False, progress=False)
+    gX, gF, gfront = grid_search(cfg)
+    G = gF[gfront]
+    _, F1 = front(stt, 1)
+    for f in F1:
+        tol = 0.01 * np.abs(f)
+        assert np.any(np.all(G <= f + tol, axis=1)), (f, G)
+
+
+def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
+    out = tmp_path / "e2e"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vhmpc_jax.tune",
+            "--config",
+            str(TUNE / "demo.toml"),
+            "--out",
+            str(out),
+            "--pop",
+            "4",
+            "--generations",
+            "1",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for name in (
+        "evaluations.csv",
+        "pareto.csv",
+        "pareto.png",
+        "hypervolume.png",
+        "selected.json",
+        "validation.csv",
+        "REPORT.md",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    rows = _csv(out / "evaluations.csv")
+    assert len(rows) == 8 and all(float(r["large_horizon"]).is_integer() for r in rows)
+    val = _csv(out / "validation.csv")
+    assert val and val[0]["selected"] == "True"
+    # fixed mode: the JAX and IPOPT objectives agree (docs/jax.md gives the measured gaps)
+    for r in val:
+        assert float(r["real_time_fun_rel_diff"]) < 0.01 and float(r["safe_fun_rel_diff"]) < 0.05

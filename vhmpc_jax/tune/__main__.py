@@ -1,0 +1,72 @@
+"""``python -m vhmpc_jax.tune --config FILE --out DIR``: NSGA-II over the batched simulator.
+
+Writes evaluations.csv (every individual evaluated, every generation), checkpoints/
+(orbax, every generation; ``--resume`` continues from the latest), pareto.csv,
+pareto.png, hypervolume.png, selected.json, validation.csv (IPOPT re-evaluation of the
+selected solution and front members) and REPORT.md. ``--grid`` also evaluates a dense
+grid of the decision space and reports the NSGA-II front's hypervolume as a fraction of
+the grid front's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from vhmpc_jax.config import ConfigError
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.tune", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", required=True, help="tuner TOML (e.g. configs/tune/paper.toml)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--pop", type=int, help="population size")
+    ap.add_argument("--generations", type=int, help="generations after the initial population")
+    ap.add_argument("--mode", choices=("fixed", "realtime"))
+    ap.add_argument("--solver", choices=("jax", "ipopt"), help="evaluator (default: the config's)")
+    ap.add_argument("--grid", action="store_true", help="also evaluate a dense grid of the decision space")
+    ap.add_argument("--no-validate", action="store_true", help="skip the IPOPT re-evaluation")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+
+    from vhmpc_jax.tune.config import load_tune_config
+    from vhmpc_jax.tune.report import grid_search, write_outputs
+    from vhmpc_jax.tune.search import run_search
+
+    out = Path(args.out)
+    try:
+        cfg = load_tune_config(args.config).with_overrides(
+            seed=args.seed,
+            population=args.pop,
+            generations=args.generations,
+            mode=args.mode,
+            solver=args.solver,
+        )
+        stages = {}
+        t0 = time.perf_counter()
+        st = run_search(cfg, out, resume=args.resume, progress=not args.no_progress)
+        stages["search_s"] = time.perf_counter() - t0
+        grid = None
+        if args.grid:
+            t0 = time.perf_counter()
+            grid = grid_search(cfg)
+            stages["grid_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        summary = write_outputs(cfg, st, out, grid=grid, validation=not args.no_validate)
+        stages["outputs_and_validation_s"] = time.perf_counter() - t0
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    sel = summary["selected"]
+    pick = "none" if sel is None else f"threshold {sel['threshold_m']:.3f} m, N {sel['large_horizon']}"
+    times = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in stages.items())
+    print(f"{summary['evaluations']} evaluations; selected {pick}; {times} -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

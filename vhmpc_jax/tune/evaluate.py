@@ -1,0 +1,171 @@
+"""Objectives of a population: every individual × every scenario in one batched call.
+
+Notation
+--------
+P : individuals per call (the population; fixed, so one compilation serves every
+    generation: a smaller set is padded with copies of its last row, then dropped)
+S : scenarios per individual (1, or a set in the robust mode)
+x : an individual (threshold in m at the training obstacle, expanded horizon)
+
+An episode fails when it does not reach the goal (collision or timeout) or when any of
+its solves fell back to the shifted previous plan; a failed episode scores the paper's
+failure score (10,000) on both objectives. Over S scenarios the objectives are the mean
+or the worst case of the per-episode scores.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from vhmpc_jax.config import RobotConfig, Scenario
+from vhmpc_jax.problem import SolveStatus
+from vhmpc_jax.tune.config import TuneConfig
+
+# Per-individual columns of evaluations.csv besides x and the objectives.
+METRICS = (
+    "failed_episodes",
+    "reached_goal",
+    "collided",
+    "timed_out",
+    "fallback_solves",
+    "time_to_goal_s",
+    "modelled_solves_per_s",
+    "solves_per_s",
+    "min_clearance_m",
+    "rms_curvature_en_route",
+    "mean_horizon",
+)
+
+
+def rule(robot: RobotConfig, x) -> RobotConfig:
+    """The robot with individual x's Algorithm 1 parameters."""
+    return robot.with_rule(float(x[0]), int(round(float(x[1]))))
+
+
+def episode_scores(summary: dict, robot: RobotConfig) -> tuple[float, float, bool]:
+    """(realTimeFun, safeFun, failed) of one episode's summary."""
+    failed = (
+        not summary["reached_goal"]
+        or summary["collided"]
+        or summary["solve_status_counts"].get(SolveStatus.FALLBACK.name.lower(), 0) > 0
+    )
+    if failed:
+        f = robot.objectives.failure_score
+        return f, f, True
+    return summary["real_time_fun"], summary["safe_fun"], False
+
+
+def aggregate(summaries: list[list[dict]], robot: RobotConfig, how: str) -> tuple[np.ndarray, dict]:
+    """Objectives F (P, 2) and metric columns from each individual's S episode summaries."""
+    F = np.zeros((len(summaries), 2))
+    cols: dict[str, list] = {k: [] for k in METRICS}
+    for i, eps in enumerate(summaries):
+        scores = np.array([episode_scores(s, robot)[:2] for s in eps])
+        F[i] = scores.mean(axis=0) if how == "mean" else scores.max(axis=0)
+        fails = [episode_scores(s, robot)[2] for s in eps]
+        ttg = [s["time_to_goal_s"] for s in eps if s["time_to_goal_s"] is not None]
+        cols["failed_episodes"].append(int(sum(fails)))
+        cols["reached_goal"].append(int(sum(bool(s["reached_goal"]) for s in eps)))
+        cols["collided"].append(int(sum(bool(s["collided"]) for s in eps)))
+        cols["timed_out"].append(int(sum(bool(s["timed_out"]) for s in eps)))
+        cols["fallback_solves"].append(int(sum(s["solve_status_counts"].get("fallback", 0) for s in eps)))
+        cols["time_to_goal_s"].append(float(np.mean(ttg)) if ttg else float("nan"))
+        cols["modelled_solves_per_s"].append(float(np.mean([s["modelled_solves_per_s"] for s in eps])))
+        cols["solves_per_s"].append(float(np.mean([s["solves_per_s"] for s in eps])))
+        cols["min_clearance_m"].append(float(min(s["min_clearance_m"] for s in eps)))
+        cols["rms_curvature_en_route"].append(float(np.mean([s["rms_curvature_en_route"] for s in eps])))
+        cols["mean_horizon"].append(float(np.mean(np.concatenate([s["horizons"] for s in eps]))))
+    return F, {k: np.asarray(v, float) for k, v in cols.items()}
+
+
+class JaxEvaluator:
+    """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call."""
+
+    def __init__(self, cfg: TuneConfig, batch: int):
+        import jax
+        import jax.numpy as jnp
+
+        from vhmpc_jax.loop import batched
+        from vhmpc_jax.solvers import jaxmpc
+
+        self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
+        robot = cfg.robot
+        self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
+        steps = max(int(np.ceil(s.time_limit / robot.period - 1e-9)) for s in cfg.scenarios)
+        self.static = batched.Static(
+            steps,
+            robot.horizon_max,
+            robot.horizon_min,
+            robot.horizon_rule.multi_obstacle == "last",
+            robot.goal_tolerance,
+            robot.collision_tolerance,
+            jaxmpc.Options(n_max=robot.horizon_max),
+        )
+        self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
+        self.runner = batched.make_runner(robot, self.static)
+
+    def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
+        X = np.asarray(X, float)
+        P, S = len(X), len(self.cfg.scenarios)
+        if P > self.batch:
+            raise ValueError(f"{P} individuals for an evaluator of batch {self.batch}")
+        Xp = np.concatenate([X, np.repeat(X[-1:], self.batch - P, axis=0)])
+        params = []
+        for x in Xp:
+            r = rule(self.cfg.robot, x).horizon_rule
+            for p in self.base:
+                params.append(
+                    p._replace(k=np.asarray(r.k, float), large_per_size=np.asarray(r.large_per_size, float))
+                )
+        stacked = self._jax.tree.map(self._jnp.asarray, self._batched.stack(params))
+        trace = self._jax.block_until_ready(self.runner(stacked))
+        trace = self._jax.tree.map(np.asarray, trace)
+        summaries = []
+        for i in range(P):
+            robot_i = rule(self.cfg.robot, X[i])
+            summaries.append(
+                [
+                    self._batched.to_episode(trace, i * S + j, s, robot_i, None, False).summary
+                    for j, s in enumerate(self.cfg.scenarios)
+                ]
+            )
+        return aggregate(summaries, self.cfg.robot, self.cfg.aggregate)
+
+
+def _ipopt_episode(job: tuple[Scenario, RobotConfig, str]) -> dict:
+    from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+
+    scenario, robot, mode = job
+    return run_episode(scenario, robot, ControllerSpec(None, mode=mode)).summary
+
+
+def ipopt_summaries(cfg: TuneConfig, X: np.ndarray, workers: int | None = None) -> list[list[dict]]:
+    """IPOPT reference closed loops of each individual on each scenario, over processes."""
+    jobs = [(s, rule(cfg.robot, x), cfg.mode) for x in X for s in cfg.scenarios]
+    workers = workers or cfg.workers
+    if workers > 1 and len(jobs) > 1:
+        # spawn: forking a process that runs JAX's thread pools can deadlock
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            flat = list(pool.map(_ipopt_episode, jobs))
+    else:
+        flat = [_ipopt_episode(j) for j in jobs]
+    S = len(cfg.scenarios)
+    return [flat[i * S : (i + 1) * S] for i in range(len(X))]
+
+
+class IpoptEvaluator:
+    """The IPOPT reference as the evaluator (either plant mode; the paper's own setting)."""
+
+    def __init__(self, cfg: TuneConfig, batch: int):
+        self.cfg, self.batch = cfg, batch
+
+    def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
+        return aggregate(ipopt_summaries(self.cfg, np.asarray(X, float)), self.cfg.robot, self.cfg.aggregate)
+
+
+def make_evaluator(cfg: TuneConfig, batch: int):
+    return JaxEvaluator(cfg, batch) if cfg.solver == "jax" else IpoptEvaluator(cfg, batch)
