@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -47,7 +48,9 @@ def run_jobs(
     """Run closed loops (in ``workers`` processes when > 1), save each, read them back."""
     jobs = [(s, r, c, str(o)) for s, r, c, o in jobs]
     if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: forking a process that has started JAX's threads can deadlock
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             outs = list(pool.map(_run_one, jobs))
     else:
         outs = [_run_one(j) for j in jobs]
