@@ -145,6 +145,36 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), delta=st.floats(-5.0, 50.0))
+def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, robot, seed, n, delta):
+    # The solver's Newton step comes from a Riccati recursion over the stages: it must be
+    # the solution of the condensed system (K + δI) Δu = −g, and the count of negative
+    # pivots must be the number of eigenvalues of K + δI below 0 (Sylvester's law).
+    rng = np.random.default_rng(seed)
+    w = batched.weights(robot, 1.0)
+    x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
+    U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
+    z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
+    sm = _stage_model(w, _obs(evaluation), x0, jnp.asarray(evaluation.goal), n, U, z)
+    # a barrier-like term on every stage, as the solver adds
+    extra = rng.uniform(0.0, 3.0, size=(N_MAX, 5))
+    Q = sm.H + jax.vmap(jnp.diag)(jnp.asarray(extra))
+    d = jaxmpc.condense(sm._replace(H=Q))
+    K = np.asarray(d.hess_l) + delta * np.eye(2 * N_MAX)
+    Kr, kr, neg = _riccati(Q, sm, delta)
+    _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
+    eig = np.linalg.eigvalsh(K)
+    assert int(neg) == int(np.sum(eig < 0))
+    if np.min(np.abs(eig)) > 1e-6:  # away from singular: the step is K⁻¹(−∇f)
+        want = np.linalg.solve(K, -np.asarray(d.grad_f))
+        assert np.allclose(np.asarray(dU).reshape(-1), want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
+
+
+_stage_model = jax.jit(jaxmpc.stage_model)
+_riccati = jax.jit(lambda Q, sm, delta: jaxmpc.riccati(sm.A, sm.B, Q, sm.gy, sm.HN, sm.gN, delta))
+
+
 def test_one_trace_serves_every_horizon_obstacle_layout_and_constraint_kind(train, evaluation, robot):
     traces = 0
 

@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     rates, compile_s = {}, {}
     for b in batches:
         params = jax.tree.map(jnp.asarray, batched.stack([one] * b))
-        fn = jax.jit(jax.vmap(lambda p: batched.episode(robot, st, p)))
+        fn = jax.jit(batched.batched_episodes(robot, st))
         t0 = time.perf_counter()
         compiled = fn.lower(params).compile()
         compile_s[b] = time.perf_counter() - t0

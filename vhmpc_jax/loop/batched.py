@@ -272,6 +272,15 @@ def stack(items: list[EpisodeParams]) -> EpisodeParams:
     return EpisodeParams(*(np.stack(f) for f in zip(*items, strict=True)))
 
 
+BATCH_AXIS = "batch"
+
+
+def batched_episodes(robot: RobotConfig, st: Static):
+    """``episode`` vmapped over a leading batch axis (named, so the solver can branch on the batch)."""
+    st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
+    return jax.vmap(lambda p: episode(robot, st, p), axis_name=BATCH_AXIS)
+
+
 def make_runner(robot: RobotConfig, st: Static):
     """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace.
 
@@ -280,7 +289,7 @@ def make_runner(robot: RobotConfig, st: Static):
     padding is dropped from the result. Under ``jax.distributed`` the devices of every
     host take part.
     """
-    fn = jax.vmap(lambda p: episode(robot, st, p))
+    fn = batched_episodes(robot, st)
     devices = jax.devices()
     if len(devices) == 1:
         return jax.jit(fn)

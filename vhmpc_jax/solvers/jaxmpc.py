@@ -122,37 +122,41 @@ def constraint_values(w: Weights, obs: Obstacles, X, U, n):
     return c, m[:, None] & obs.valid[None, :]
 
 
-class Derivatives(NamedTuple):
-    """First and second derivatives of the single-shooting problem at one control sequence."""
+class StageModel(NamedTuple):
+    """The problem's local model at one control sequence, stage by stage (y_k = (x_k, u_k))."""
 
-    c: jax.Array  # (N·C,) constraint values, inactive rows set to 1 (always satisfied)
-    J: jax.Array  # (N·C, 2N) their Jacobian, inactive rows 0
     f: jax.Array  # () the objective
-    grad_f: jax.Array  # (2N,)
-    hess_l: jax.Array  # (2N, 2N) Hessian of f − zᵀc, the Lagrangian's
+    c: jax.Array  # (N, C) constraint values, inactive slots set to 1 (always satisfied)
+    Cy: jax.Array  # (N, C, 5) their derivatives in y_k, inactive slots 0
+    A: jax.Array  # (N, 3, 3) ∂RK4/∂x
+    B: jax.Array  # (N, 3, 2) ∂RK4/∂u
+    gy: jax.Array  # (N, 5) ∂f/∂y_k (stage cost, and the terminal cost where it sits at k < N)
+    H: jax.Array  # (N, 5, 5) ∇² of the Lagrangian's stage term, dynamics curvature included
+    gN: jax.Array  # (3,) ∂f/∂x_N (terminal cost at n = N)
+    HN: jax.Array  # (3, 3) its Hessian
 
 
-def derivatives(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> Derivatives:
-    """Stage-wise derivatives of the problem at U, the multipliers z (N, C) in the Lagrangian.
+def stage_model(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> StageModel:
+    """First and second derivatives of the single-shooting problem, stage by stage.
 
-    Differentiating through the whole rollout (``jax.jacfwd``/``jax.hessian`` of f and c)
-    costs one rollout per control; the problem's stage structure gives the same numbers
-    from per-stage derivatives of (x_k, u_k) ↦ (RK4, c_k, ℓ_k), each with 5 inputs:
-
-    - sensitivities S_k = ∂x_k/∂u by S_0 = 0, S_{k+1} = A_k S_k + B_k E_k (E_k selects u_k),
-      and Z_k = [S_k; E_k], so the constraint Jacobian is ∂c_k/∂(x,u) · Z_k;
-    - the adjoint p_N = t_N ∇φ(x_N), p_k = ∇_x ℓ^L_k + t_k ∇φ(x_k) + A_kᵀ p_{k+1}, with
-      ℓ^L_k = m_k ℓ_k − z_k·c_k, gives ∇_{u_k}(f − zᵀc) = ∇_u ℓ^L_k + B_kᵀ p_{k+1};
-    - the exact Hessian of the Lagrangian in the controls is
-      Σ_k Z_kᵀ ∇²(ℓ^L_k + p_{k+1}·RK4)(x_k, u_k) Z_k + S_nᵀ ∇²φ S_n.
+    The multipliers z (N, C) enter the Lagrangian f − zᵀc. Differentiating through the
+    whole rollout (``jax.jacfwd``/``jax.hessian`` of f and c) would cost one rollout per
+    control; the stage structure gives the same numbers from per-stage derivatives of
+    y_k = (x_k, u_k) ↦ (RK4, c_k, ℓ_k), each with 5 inputs. The adjoint
+    p_N = t_N ∇φ(x_N), p_k = ∂_x(m_k ℓ_k − z_k·c_k) + t_k ∇φ(x_k) + A_kᵀ p_{k+1}
+    carries the dynamics' curvature into H_k = ∇²(m_k ℓ_k − z_k·c_k + p_{k+1}·RK4)(y_k)
+    (+ t_k ∇²φ on x_k). With the sensitivities S_k = ∂x_k/∂u and Z_k = [S_k; E_k] the
+    condensed quantities are J = Cy_k Z_k, ∇f = Σ Z_kᵀ gy_k + S_Nᵀ gN and
+    ∇²L = Σ Z_kᵀ H_k Z_k + S_Nᵀ HN S_N (:func:`derivatives`); the Riccati step of
+    :func:`solve` uses the stage blocks directly.
     """
     N = U.shape[0]
-    C = obs.codes.shape[0]
     m, t = masks(n, N)
     act = m[:, None] & obs.valid[None, :]
     zm = jnp.where(act, z, 0.0)
     X = rollout(w, x0, U)
     Y = jnp.concatenate([X[:-1], U], axis=1)  # (N, 5)
+    dt = Y.dtype
 
     def parts(y):
         x, u = y[:3], y[3:]
@@ -163,39 +167,121 @@ def derivatives(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> Derivatives:
 
     c = jax.vmap(lambda y: parts(y)[1])(Y)  # (N, C)
     Fy, Cy, Ly = jax.vmap(jax.jacfwd(parts))(Y)  # (N,3,5), (N,C,5), (N,5)
+    Cy = jnp.where(act[:, :, None], Cy, 0.0)
     phi_x = jax.vmap(jax.grad(terminal))(X)  # (N+1, 3)
-    ly = m[:, None] * Ly - jnp.einsum("kc,kcy->ky", zm, Cy)  # ∇ℓ^L_k (N, 5)
+    phi_xx = jax.hessian(terminal)(X[-1])  # constant: the terminal cost is quadratic
+    tk = t.astype(dt)
+    gy = m[:, None] * Ly + jnp.concatenate([tk[:-1, None] * phi_x[:-1], jnp.zeros((N, 2), dt)], axis=1)
+    ly = gy - jnp.einsum("kc,kcy->ky", zm, Cy)
     A, B = Fy[:, :, :3], Fy[:, :, 3:]
 
     def back(p_next, inp):
-        a, lx, tk, px = inp
-        return lx + tk * px + a.T @ p_next, p_next
+        a, lx = inp
+        return lx + a.T @ p_next, p_next
 
-    _, p_next = jax.lax.scan(back, t[-1] * phi_x[-1], (A, ly[:, :3], t[:-1], phi_x[:-1]), reverse=True)
-    grad_l = (ly[:, 3:] + jnp.einsum("kij,ki->kj", B, p_next)).reshape(-1)
+    _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
 
     def stage_lagrangian(y, mk, zk, pk):
         f1, ck, lk = parts(y)
         return mk * lk - jnp.dot(zk, ck) + jnp.dot(pk, f1)
 
-    H = jax.vmap(jax.hessian(stage_lagrangian))(Y, m.astype(Y.dtype), zm, p_next)  # (N, 5, 5)
-    E = jnp.eye(2 * N, dtype=Y.dtype).reshape(N, 2, 2 * N)
+    # forward-over-forward: for these 5-input functions ~25 % cheaper than jax.hessian
+    H = jax.vmap(jax.jacfwd(jax.jacfwd(stage_lagrangian)))(Y, m.astype(dt), zm, p_next)  # (N, 5, 5)
+    H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
+    return StageModel(
+        f=objective(w, X, U, goal, n),
+        c=jnp.where(act, c, 1.0),
+        Cy=Cy,
+        A=A,
+        B=B,
+        gy=gy,
+        H=H,
+        gN=tk[-1] * phi_x[-1],
+        HN=tk[-1] * phi_xx,
+    )
+
+
+class Derivatives(NamedTuple):
+    """The condensed (dense, in the 2N controls) derivatives at one control sequence."""
+
+    c: jax.Array  # (N·C,) constraint values, inactive rows set to 1 (always satisfied)
+    J: jax.Array  # (N·C, 2N) their Jacobian, inactive rows 0
+    f: jax.Array  # () the objective
+    grad_f: jax.Array  # (2N,)
+    hess_l: jax.Array  # (2N, 2N) Hessian of f − zᵀc, the Lagrangian's
+
+
+def condense(sm: StageModel) -> Derivatives:
+    """The dense condensed derivatives from the stage model (sensitivities S_k, Z_k)."""
+    N, C = sm.c.shape
+    dt = sm.A.dtype
+    E = jnp.eye(2 * N, dtype=dt).reshape(N, 2, 2 * N)
 
     def fwd(S, inp):
         a, b, e = inp
         return a @ S + b @ e, S
 
-    S_last, S = jax.lax.scan(fwd, jnp.zeros((3, 2 * N), Y.dtype), (A, B, E))
+    S_N, S = jax.lax.scan(fwd, jnp.zeros((3, 2 * N), dt), (sm.A, sm.B, E))
     Z = jnp.concatenate([S, E], axis=1)  # (N, 5, 2N)
-    S_all = jnp.concatenate([S, S_last[None]])  # (N+1, 3, 2N)
-    S_t = jnp.einsum("k,kij->ij", t.astype(Y.dtype), S_all)
-    x_t = t.astype(Y.dtype) @ X
-    hess = jnp.einsum("kyi,kyj->ij", Z, jnp.einsum("kyz,kzj->kyj", H, Z))
-    hess = hess + S_t.T @ jax.hessian(terminal)(x_t) @ S_t
-    J = jnp.where(act[:, :, None], jnp.einsum("kcy,kyj->kcj", Cy, Z), 0.0).reshape(N * C, 2 * N)
-    grad_f = grad_l + J.T @ zm.reshape(-1)
-    f = objective(w, X, U, goal, n)
-    return Derivatives(jnp.where(act, c, 1.0).reshape(-1), J, f, grad_f, hess)
+    hess = jnp.einsum("kyi,kyj->ij", Z, jnp.einsum("kyz,kzj->kyj", sm.H, Z)) + S_N.T @ sm.HN @ S_N
+    grad_f = jnp.einsum("kyi,ky->i", Z, sm.gy) + S_N.T @ sm.gN
+    J = jnp.einsum("kcy,kyj->kcj", sm.Cy, Z).reshape(N * C, 2 * N)
+    return Derivatives(sm.c.reshape(-1), J, sm.f, grad_f, hess)
+
+
+def derivatives(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> Derivatives:
+    """Condensed derivatives of the problem at U (see :func:`stage_model`)."""
+    return condense(stage_model(w, obs, x0, goal, n, U, z))
+
+
+def _inv2(M):
+    """Inverse and determinant of a symmetric 2×2 matrix (safe where singular)."""
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    safe = jnp.where(jnp.abs(det) > 1e-300, det, 1e-300)
+    adj = jnp.array([[M[1, 1], -M[0, 1]], [-M[1, 0], M[0, 0]]])
+    return adj / safe, det
+
+
+def riccati(A, B, Q, q, PN, pN, delta):
+    """Backward Riccati recursion of the LQ model with δ added to every u-block.
+
+    min Σ_k ½ y_kᵀ Q_k y_k + q_kᵀ y_k + ½ x_Nᵀ PN x_N + pNᵀ x_N, x_{k+1} = A_k x_k + B_k u_k,
+    x_0 = 0, with y_k = (x_k, u_k). The 2×2 pivots H_uu,k are the block pivots of the
+    condensed Hessian's LDLᵀ (eliminating u_{N−1} first), so by Sylvester's law of inertia
+    the number of their negative eigenvalues is the number of eigenvalues of the condensed
+    K + δI below zero. Returns the gains (N, 2, 3), feed-forwards (N, 2) and that count.
+    """
+    I2 = jnp.eye(2, dtype=A.dtype)
+
+    def back(carry, inp):
+        P, p, neg = carry
+        a, b, Qk, qk = inp
+        PA, PB = P @ a, P @ b
+        Huu = Qk[3:, 3:] + delta * I2 + b.T @ PB
+        Hux = Qk[3:, :3] + b.T @ PA
+        Hxx = Qk[:3, :3] + a.T @ PA
+        inv, det = _inv2(Huu)
+        tr = Huu[0, 0] + Huu[1, 1]
+        neg = neg + jnp.where(det <= 0.0, 1, jnp.where(tr < 0.0, 2, 0))
+        K = -inv @ Hux
+        k = -inv @ (qk[3:] + b.T @ p)
+        P = Hxx + Hux.T @ K
+        return (0.5 * (P + P.T), qk[:3] + a.T @ p + Hux.T @ k, neg), (K, k)
+
+    (_, _, neg), (K, k) = jax.lax.scan(back, (PN, pN, jnp.asarray(0)), (A, B, Q, q), reverse=True)
+    return K, k, neg
+
+
+def lq_forward(K, k, A, B):
+    """Forward pass of the Riccati solution from x_0 = 0: states (N, 3) and controls (N, 2)."""
+
+    def fwd(x, inp):
+        Kk, kk, a, b = inp
+        u = Kk @ x + kk
+        return a @ x + b @ u, (x, u)
+
+    _, (xs, us) = jax.lax.scan(fwd, jnp.zeros(3, A.dtype), (K, k, A, B))
+    return xs, us
 
 
 class Options(NamedTuple):
@@ -212,6 +298,15 @@ class Options(NamedTuple):
     reg: float = 1e-6
     reg_indefinite: float = 10.0
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.02)
+    # "riccati": the Newton step by a Riccati recursion over the stages, the inertia by
+    # Sylvester's law on its pivots; "dense": the condensed 2N × 2N system, eigvalsh and an
+    # LU solve (the first implementation, kept as the check of the other).
+    linear_solver: str = "riccati"
+    inertia_coarse: int = 36  # shifts 1e-4·2^j tried at once to bracket −λ_min
+    inertia_fine: int = 16  # then evenly inside the bracket: λ_min to 1/16 of it
+    # Name of the vmap axis the solve runs under, if any: the bracketing of λ_min (needed in
+    # well under 1 % of iterations) then runs only when some problem of the batch needs it.
+    batch_axis: str | None = None
 
 
 def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None) -> Solution:
@@ -255,12 +350,10 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
     def merit(u, s, mu):
         return f(u) - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(g(u) - s))
 
-    def body(i, carry):
-        u, s, z, mu = carry
+    def dense_step(u, s, z, mu):
         d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), z[:d_rows].reshape(N, -1))
         gu = jnp.concatenate([d.c, u - lo, hi - u])
         J = jnp.concatenate([d.J, eye, -eye])
-        grad_f = d.grad_f
         W = d.hess_l  # the bound rows are linear: no Hessian term from their duals
         sig = z / s
         K = W + J.T @ (sig[:, None] * J)
@@ -272,9 +365,70 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
         shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
         K = K + shift * eye
-        rhs = -grad_f + J.T @ (mu / s - sig * (gu - s))
+        rhs = -d.grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
-        ds = J @ du + (gu - s)
+        return d.f, gu, du, J @ du + (gu - s)
+
+    def riccati_step(u, s, z, mu):
+        sm = stage_model(w, obs, x0, goal, n, u.reshape(N, 2), z[:d_rows].reshape(N, -1))
+        gu = jnp.concatenate([sm.c.reshape(-1), u - lo, hi - u])
+        sig = z / s
+        r = mu / s - sig * (gu - s)
+        sc, slo, shi = sig[:d_rows].reshape(N, -1), sig[d_rows:-nu_].reshape(N, 2), sig[-nu_:].reshape(N, 2)
+        rc, rlo, rhi = r[:d_rows].reshape(N, -1), r[d_rows:-nu_].reshape(N, 2), r[-nu_:].reshape(N, 2)
+        # The condensed system K Δu = −∇f + Jᵀr, stage by stage: the barrier adds
+        # Cyᵀ diag(σ) Cy to each stage block and σ_lo + σ_hi to its u-diagonal.
+        Q = sm.H + jnp.einsum("kcy,kc,kcz->kyz", sm.Cy, sc, sm.Cy)
+        Q = Q.at[:, 3:, 3:].add(jax.vmap(jnp.diag)(slo + shi))
+        q = sm.gy - jnp.einsum("kcy,kc->ky", sm.Cy, rc)
+        q = q.at[:, 3:].add(-(rlo - rhi))
+        # Inertia correction as in the dense method: no shift when K − reg·I is positive
+        # definite, reg when only K is, else reg_indefinite − λ_min with λ_min bracketed
+        # on a geometric grid of shifts and refined evenly inside the bracket (all the
+        # trial recursions run at once). No gradient through the shift.
+        Qs, qs, HN, gN = (jax.lax.stop_gradient(a) for a in (Q, q, sm.HN, sm.gN))
+        As, Bs = jax.lax.stop_gradient(sm.A), jax.lax.stop_gradient(sm.B)
+
+        def negatives(delta):
+            return riccati(As, Bs, Qs, qs, HN, gN, delta)[2]
+
+        neg_0 = jax.vmap(negatives)(jnp.asarray([-opt.reg, 0.0], u.dtype))
+        pd_reg, pd0 = neg_0[0] == 0, neg_0[1] == 0
+
+        def bracket():
+            coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=u.dtype)
+            neg_c = jax.vmap(negatives)(coarse)
+            j = jnp.argmax(neg_c == 0)  # the first positive definite shift
+            found = jnp.any(neg_c == 0)
+            upper = jnp.where(found, coarse[j], 2.0 * coarse[-1])
+            lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
+            fine = (
+                lower
+                + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=u.dtype) / opt.inertia_fine
+            )
+            neg_f = jax.vmap(negatives)(fine)
+            return jnp.where(found, fine[jnp.argmax(neg_f == 0)], upper)
+
+        if opt.batch_axis is None:
+            minus_lmin = bracket()
+        else:
+            # A collective over the batch gives an unbatched predicate, so this is a real
+            # branch under vmap, not a select that computes both sides.
+            anyone = jax.lax.pmax((~pd0).astype(jnp.int32), opt.batch_axis) > 0
+            minus_lmin = jax.lax.cond(anyone, bracket, lambda: jnp.zeros((), u.dtype))
+        shift = jnp.where(pd_reg, 0.0, jnp.where(pd0, opt.reg, opt.reg_indefinite + minus_lmin))
+        K, k, _ = riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, shift)
+        dX, dU = lq_forward(K, k, sm.A, sm.B)
+        du = dU.reshape(-1)
+        dc = jnp.einsum("kcy,ky->kc", sm.Cy, jnp.concatenate([dX, dU], axis=1)).reshape(-1)
+        return sm.f, gu, du, jnp.concatenate([dc, du, -du]) + (gu - s)
+
+    newton = riccati_step if opt.linear_solver == "riccati" else dense_step
+
+    def body(i, carry):
+        u, s, z, mu = carry
+        f0, gu, du, ds = newton(u, s, z, mu)
+        sig = z / s
         dz = mu / s - z - sig * ds
         # fraction to the boundary for s and z
         # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
@@ -291,7 +445,7 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
         us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
         ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
         b = jnp.argmin(ms)
-        m0 = d.f - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(gu - s))
+        m0 = f0 - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(gu - s))
         keep = ms[b] < m0
         alpha = jnp.asarray(opt.alphas, u.dtype)[b]
         u = jnp.where(keep, us[b], u)
