@@ -149,5 +149,5 @@ def test_simulate_with_the_jax_solver_writes_the_same_files(tmp_path):
     ref = json.loads((ref_out / "summary.json").read_text())
     assert jax_summary["num_solves"] == ref["num_solves"] and jax_summary["horizons"] == ref["horizons"]
     assert jax_summary["safe_fun"] == pytest.approx(ref["safe_fun"], rel=0.01)
-    bad, _ = _simulate(tmp_path / "bad", "--scenario", scenario, "--solver", "jax", "--mode", "realtime")
-    assert bad.returncode == 2 and "fixed plant mode only" in bad.stderr
+    bad, _ = _simulate(tmp_path / "bad", "--scenario", scenario, "--solver", "jax", "--horizon", "99")
+    assert bad.returncode == 2 and "--horizon" in bad.stderr

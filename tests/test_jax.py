@@ -275,6 +275,23 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         assert sorted(set(np.asarray(ab.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
 
 
+def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
+    # The real-time plant mode: each solve lasts the timing model's τ(N), the plant moves
+    # under the previous command meanwhile, the warm start is not shifted. The reference
+    # on the same modelled clock must give the same run (tolerances: the fixed-mode
+    # closed-loop ones, 5 cm and 5 % in time; the two solvers agree to ~1e-8 per solve).
+    from vhmpc_jax.loop.reference import timing_model
+
+    (jx,) = batched.run_scenarios(robot, [(train, None, False)], mode="realtime")
+    ref = run_episode(train, robot, ControllerSpec(None, mode="realtime"), clock=timing_model())
+    assert jx.summary["mode"] == "realtime" and jx.reached_goal and ref.reached_goal
+    assert hausdorff(jx.points, ref.points) <= 0.05
+    assert jx.t_final == pytest.approx(ref.t_final, rel=0.05)
+    # many solves per period, at the modelled rate
+    assert jx.summary["num_solves"] > 20 * jx.t_final / robot.period
+    assert jx.summary["solves_per_s"] == pytest.approx(jx.summary["modelled_solves_per_s"], rel=1e-9)
+
+
 def test_batch_is_sharded_over_devices_and_padding_is_dropped(tmp_path):
     # Two (virtual) CPU devices in a fresh process; 3 episodes are padded to 4 and sharded.
     import subprocess

@@ -1,14 +1,17 @@
 """``python -m vhmpc_jax.bench --out DIR``: episodes per second, JAX batched vs IPOPT serial.
 
-Training scenario, fixed plant mode, Algorithm 1 with the paper's parameters. For each
-batch size the batched JAX loop is compiled once (timed: ``compile_s``) and then run
-``--repeats`` times (best time kept); the IPOPT reference runs ``--ipopt-episodes``
-episodes one after another in the same process. Writes ``bench.json`` with
-``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``, ``ratio_vs_ipopt`` (best
-batch over IPOPT), ``compile_s``, ``peak_rss_mb``, ``projected_search_s`` (10,050
-evaluations at the best rate) and the machine. (XLA's cost analysis counts a loop body
-once, not per trip, so it gives no FLOP count per episode; that figure is not reported
-yet.) A benchmark, not a test: compare ratios measured in one run.
+Training scenario, fixed plant mode, Algorithm 1 over a tuner-like population: the
+(threshold, expanded horizon) of each episode drawn over the paper's decision space
+(``--seed``), the same individuals for both solvers. For each batch size the batched JAX
+loop (sharded over every device; on a CPU one per core) is compiled once (timed:
+``compile_s``) and then run ``--repeats`` times (best time kept); the IPOPT reference
+runs ``--ipopt-episodes`` of the individuals one after another in the same process.
+Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``,
+``ratio_vs_ipopt`` (best batch over IPOPT), ``compile_s``, ``peak_rss_mb``,
+``projected_search_s`` (10,050 evaluations at the best rate), ``flops_per_episode``
+(counted on the jaxpr with loop trip counts: :mod:`vhmpc_jax.flops`), the achieved
+flop rate and its fraction of the CPU's nominal float64 peak, and the machine.
+A benchmark, not a test: compare ratios measured in one run.
 """
 
 from __future__ import annotations
@@ -22,12 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vhmpc_jax import flops
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
-from vhmpc_jax.solvers import jaxmpc
 
 PAPER_EVALUATIONS = 10_050
 
@@ -38,59 +41,78 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batches", default="50,500,2000", help="comma-separated batch sizes")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--ipopt-episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the benchmark population")
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
 
-    t0 = time.perf_counter()
-    for _ in range(args.ipopt_episodes):
-        run_episode(train, robot, ControllerSpec(None))
-    ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
-    print(f"IPOPT: {ipopt_rate:.2f} episodes/s", flush=True)
+    # A population like the tuner's: (threshold, expanded horizon) drawn over the paper's
+    # decision space, the same individuals for both solvers.
+    rng = np.random.default_rng(args.seed)
+    biggest = max(batches)
+    pop = np.column_stack([rng.uniform(0.2, 3.0, biggest), rng.integers(2, 21, biggest)])
 
-    steps = int(np.ceil(train.time_limit / robot.period - 1e-9))
-    st = batched.Static(
-        steps,
-        robot.horizon_max,
-        robot.horizon_min,
-        False,
-        robot.goal_tolerance,
-        robot.collision_tolerance,
-        jaxmpc.Options(n_max=robot.horizon_max),
-    )
+    t0 = time.perf_counter()
+    for th, big in pop[: args.ipopt_episodes]:
+        run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
+    ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
+    print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
+
+    st = batched.static_for(robot, train.time_limit, "fixed")
     one = batched.episode_params(train, robot, None, False, 1)
-    rates, compile_s = {}, {}
+    fn, n_dev = batched.sharded(robot, st)
+    rates, compile_s, mean_steps = {}, {}, {}
     for b in batches:
-        params = jax.tree.map(jnp.asarray, batched.stack([one] * b))
-        fn = jax.jit(batched.batched_episodes(robot, st))
+        items = []
+        for th, big in pop[: b + (-b) % n_dev] if b <= biggest else []:
+            rule = robot.with_rule(th, int(big)).horizon_rule
+            items.append(one._replace(k=np.asarray(rule.k), large_per_size=np.asarray(rule.large_per_size)))
+        params = jax.tree.map(jnp.asarray, batched.stack(items))
         t0 = time.perf_counter()
         compiled = fn.lower(params).compile()
         compile_s[b] = time.perf_counter() - t0
         best = float("inf")
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            jax.block_until_ready(compiled(params))
+            trace = jax.block_until_ready(compiled(params))
             best = min(best, time.perf_counter() - t0)
         rates[b] = b / best
+        mean_steps[b] = float(np.mean(np.asarray(trace.steps)[:b]))
         print(f"JAX batch {b}: {rates[b]:.2f} episodes/s (compile {compile_s[b]:.1f} s)", flush=True)
-    best_rate = max(rates.values())
+    best_b = max(rates, key=rates.get)
+    best_rate = rates[best_b]
+    # Arithmetic of one episode (the jaxpr's flops with the loops' trip counts, see
+    # vhmpc_jax.flops) at the best batch's mean number of control steps.
+    single = jax.tree.map(lambda a: jnp.asarray(a)[None], one)
+    flops_episode = flops.count(batched.batched_episodes(robot, st), single, while_trips=mean_steps[best_b])
+    peak = flops.cpu_peak_flops()
+    achieved = flops_episode * best_rate
     result = {
         "episodes_per_s": rates,
         "ipopt_episodes_per_s": ipopt_rate,
         "ratio_vs_ipopt": best_rate / ipopt_rate,
+        "best_batch": best_b,
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "projected_search_s": PAPER_EVALUATIONS / best_rate,
+        "flops_per_episode": flops_episode,
+        "mean_steps_per_episode": mean_steps,
+        "achieved_flops_per_s": achieved,
+        "cpu_peak": peak,
+        "fraction_of_peak": achieved / peak["peak_fp64_flops"] if jax.default_backend() == "cpu" else None,
         "machine": describe(),
+        "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
         "scenario": train.source,
-        "steps_per_episode_static": steps,
+        "steps_per_episode_static": st.steps,
+        "population_seed": args.seed,
     }
     path = write_json(result, Path(args.out) / "bench.json")
     print(
         f"ratio {result['ratio_vs_ipopt']:.3g}x, projected 10,050-evaluation search "
-        f"{result['projected_search_s']:.0f} s -> {path}"
+        f"{result['projected_search_s']:.0f} s, {flops_episode / 1e6:.0f} MFLOP/episode, "
+        f"{achieved / 1e9:.2f} GFLOP/s -> {path}"
     )
     return 0
 

@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--solver",
         choices=("ipopt", "jax"),
         default="ipopt",
-        help="MPC backend: the CasADi/IPOPT reference or the batched JAX solver (fixed mode only)",
+        help="MPC backend: the CasADi/IPOPT reference or the batched JAX solver (its real-time mode "
+        "takes each solve's duration from the timing model)",
     )
     ap.add_argument(
         "--horizon",
@@ -88,8 +89,6 @@ def main(argv: list[str] | None = None) -> int:
                 f"(horizon_min/horizon_max of {robot.source}), got {args.horizon}"
             )
         robot = robot.with_rule(args.threshold, args.large_horizon)
-        if args.solver == "jax" and args.mode != "fixed":
-            raise ConfigError("--mode realtime: the JAX solver runs the fixed plant mode only (for now)")
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -105,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.solver == "jax":
             from vhmpc_jax.loop.batched import run_scenarios
 
-            episode = run_scenarios(robot, [(scenario, args.horizon, args.cbf)])[0]
+            episode = run_scenarios(robot, [(scenario, args.horizon, args.cbf)], mode=args.mode)[0]
         else:
             episode = run_episode(scenario, robot, spec)
     except ConfigError as exc:

@@ -55,6 +55,7 @@ class EpisodeParams(NamedTuple):
 class Trace(NamedTuple):
     """Per-step records (S, ...) and the episode's outcome."""
 
+    t: jax.Array  # (S,) simulated time of each solve, s
     x: jax.Array  # (S, 3) state at each solve
     u: jax.Array  # (S, 2) command of each solve
     horizon: jax.Array  # (S,) int32
@@ -62,6 +63,7 @@ class Trace(NamedTuple):
     active: jax.Array  # (S,) bool: a solve happened at this step
     violation: jax.Array  # (S,) largest obstacle-constraint violation of each solve, m
     x_final: jax.Array  # (3,)
+    t_final: jax.Array  # () s
     steps: jax.Array  # () number of solves
     reached_goal: jax.Array  # () bool
     collided: jax.Array  # () bool
@@ -81,6 +83,14 @@ class Static(NamedTuple):
     # True: a while loop that stops when the batch is done (fast, forward only);
     # False: a full-length scan, which reverse-mode autodiff (jax.grad) can go through.
     early_stop: bool = True
+    # The real-time plant mode: each solve takes the timing model's τ(N) = tau_a + tau_b·N
+    # seconds, during which the plant moves under the previous command (see
+    # :mod:`vhmpc_jax.loop.reference`); ``substeps`` RK4 steps of at most T cover the
+    # longest τ. False: the fixed mode (T per solve).
+    realtime: bool = False
+    tau_a: float = 0.0
+    tau_b: float = 0.0
+    substeps: int = 1
 
 
 def weights(robot: RobotConfig, gamma) -> jaxmpc.Weights:
@@ -102,8 +112,49 @@ def _distances(p: EpisodeParams, x):
     return jnp.where(p.valid, d, jnp.inf)
 
 
+def static_for(
+    robot: RobotConfig, time_limit: float, mode: str, solver: jaxmpc.Options | None = None
+) -> Static:
+    """The static settings of episodes up to ``time_limit`` in plant ``mode`` (fixed|realtime)."""
+    from vhmpc_jax.loop.reference import timing_model
+
+    solver = solver or jaxmpc.Options(n_max=robot.horizon_max)
+    common = (
+        robot.horizon_max,
+        robot.horizon_min,
+        robot.horizon_rule.multi_obstacle == "last",
+        robot.goal_tolerance,
+        robot.collision_tolerance,
+        solver,
+    )
+    if mode == "fixed":
+        return Static(int(np.ceil(time_limit / robot.period - 1e-9)), *common)
+    tm = timing_model()
+    tau_min = tm.solve_time(robot.horizon_min)
+    tau_max = tm.solve_time(robot.horizon_max)
+    return Static(
+        int(np.ceil(time_limit / tau_min - 1e-9)) + 1,
+        *common,
+        realtime=True,
+        tau_a=tm.a,
+        tau_b=tm.b,
+        substeps=max(1, int(np.ceil(tau_max / robot.period - 1e-9))),
+    )
+
+
+def _hold(x, u, duration, T: float, substeps: int):
+    """The plant under u for ``duration`` (traced) s in ceil(duration/T) equal RK4 steps."""
+    k = jnp.clip(jnp.ceil(duration / T - 1e-9), 1, substeps)
+    dt = duration / k
+
+    def body(i, x):
+        return jnp.where(i < k, rk4_step(OPS, x, u, dt), x)
+
+    return jax.lax.fori_loop(0, substeps, body, x)
+
+
 def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
-    """Run one closed-loop episode (fixed plant mode); pure, jit- and vmap-able."""
+    """Run one closed-loop episode (fixed or real-time plant mode); pure, jit- and vmap-able."""
     w = weights(robot, p.gamma)
     obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
     N, C = st.n_max, p.codes.shape[0]
@@ -112,7 +163,9 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
     dtype = p.start.dtype
 
     class Carry(NamedTuple):
+        t: jax.Array
         x: jax.Array
+        u_applied: jax.Array
         U: jax.Array
         lam: jax.Array
         n_prev: jax.Array
@@ -124,7 +177,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         steps: jax.Array
 
     def body(c: Carry, i):
-        t = i * T
+        t = c.t
         at_goal = jnp.linalg.norm(c.x - p.goal) <= st.goal_tolerance
         out_of_time = t >= p.time_limit - 1e-9
         solve_now = ~c.done & ~at_goal & ~out_of_time
@@ -143,7 +196,9 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         )
         n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
         # Single shooting needs only the controls (and the multipliers) of the previous plan.
-        _, iu = carry_over_indices(jnp, jnp.maximum(c.n_prev, 1), N, 1)
+        # The warm start is shifted by one period in the fixed mode, not in the real-time
+        # mode (the plant moved by a fraction of a period), as in the reference.
+        _, iu = carry_over_indices(jnp, jnp.maximum(c.n_prev, 1), N, 0 if st.realtime else 1)
         Ug, lam_g = c.U[iu], c.lam[iu]
         # Stages beyond the previous horizon (a grown horizon) are padding. The reference
         # pads X with the last state and U with the last control, which disagree; single
@@ -157,13 +212,21 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         lam_use = jnp.where(sol.ok, sol.lam, lam_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
         u = jnp.clip(U_use[0], w.u_min, w.u_max)
-        x_next = rk4_step(OPS, c.x, u, T)
+        if st.realtime:
+            tau = st.tau_a + st.tau_b * n.astype(dtype)
+            x_next = _hold(c.x, c.u_applied, tau, T, st.substeps)
+            t_next = t + tau
+        else:
+            x_next = rk4_step(OPS, c.x, u, T)
+            t_next = (c.steps + 1) * T  # exact multiples of T, as the reference
         clearance = jnp.min(_distances(p, x_next)) - robot.robot_radius
         hit = solve_now & (clearance < -st.collision_tolerance)
 
         keep = lambda new, old: jnp.where(solve_now, new, old)  # noqa: E731
         new = Carry(
+            t=keep(t_next, c.t),
             x=keep(x_next, c.x),
+            u_applied=keep(u, c.u_applied),
             U=keep(U_use, c.U),
             lam=keep(lam_use, c.lam),
             n_prev=keep(n, c.n_prev),
@@ -175,6 +238,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
             steps=c.steps + solve_now.astype(jnp.int32),
         )
         rec = (
+            t,
             c.x,
             u,
             jnp.where(solve_now, n, 0),
@@ -185,7 +249,9 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         return new, rec
 
     init = Carry(
+        t=jnp.zeros((), dtype),
         x=p.start,
+        u_applied=jnp.zeros(2, dtype),
         U=jnp.zeros((N, 2), dtype),
         lam=jnp.zeros((N, C), dtype),
         n_prev=jnp.asarray(st.n_min, jnp.int32),
@@ -214,9 +280,10 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
     else:
         final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
-    xs, us, ns, status, active, viol = recs
+    ts, xs, us, ns, status, active, viol = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
+        ts,
         xs,
         us,
         ns,
@@ -224,6 +291,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         active,
         viol,
         final.x,
+        final.t,
         final.steps,
         final.reached,
         final.collided,
@@ -281,40 +349,52 @@ def batched_episodes(robot: RobotConfig, st: Static):
     return jax.vmap(lambda p: episode(robot, st, p), axis_name=BATCH_AXIS)
 
 
-def make_runner(robot: RobotConfig, st: Static):
-    """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace.
-
-    The batch axis is sharded over every visible device (``jax.sharding``); a batch is
-    padded with copies of its last episode up to a multiple of the device count and the
-    padding is dropped from the result. Under ``jax.distributed`` the devices of every
-    host take part.
-    """
+def sharded(robot: RobotConfig, st: Static):
+    """(jitted batched episodes with the batch sharded over every device, device count)."""
     fn = batched_episodes(robot, st)
     devices = jax.devices()
     if len(devices) == 1:
-        return jax.jit(fn)
-    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    jitted = jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
+        return jax.jit(fn), 1
+    mesh = jax.sharding.Mesh(np.array(devices), (BATCH_AXIS,))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH_AXIS))
+    return jax.jit(fn, in_shardings=sharding, out_shardings=sharding), len(devices)
+
+
+def make_runner(robot: RobotConfig, st: Static):
+    """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace.
+
+    The batch axis is sharded over every visible device (``jax.sharding``; on a CPU one
+    device per core, see :mod:`vhmpc_jax`); a batch is padded with copies of its last
+    episode up to a multiple of the device count and the padding is dropped from the
+    result. Under ``jax.distributed`` the devices of every host take part.
+    """
+    jitted, n_dev = sharded(robot, st)
 
     def run(params: EpisodeParams) -> Trace:
         b = params.start.shape[0]
-        pad = (-b) % len(devices)
+        pad = (-b) % n_dev
         if pad:
             params = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), params)
         out = jitted(params)
-        return jax.tree.map(lambda a: a[:b], out)
+        return jax.tree.map(lambda a: a[:b], out) if pad else out
 
     return run
 
 
 def to_episode(
-    trace: Trace, index: int, scenario: Scenario, robot: RobotConfig, horizon: int | None, cbf: bool
+    trace: Trace,
+    index: int,
+    scenario: Scenario,
+    robot: RobotConfig,
+    horizon: int | None,
+    cbf: bool,
+    mode: str = "fixed",
 ):
     """Episode ``index`` of a batched trace as a reference :class:`Episode` (NumPy).
 
     Metrics, files and figures then come from the same code as for IPOPT. The JAX loop
-    has no per-solve wall time, so ``solve_ms`` holds the timing model's τ(N).
+    has no per-solve wall time, so ``solve_ms`` holds the timing model's τ(N) (in the
+    real-time mode the rate it reports is therefore the modelled one).
     """
     from vhmpc_jax.loop.reference import ControllerSpec, Episode, summarize, timing_model
 
@@ -325,8 +405,8 @@ def to_episode(
     ep = Episode(
         scenario=scenario,
         robot=robot,
-        spec=ControllerSpec(horizon, cbf, "fixed"),
-        t=np.arange(steps) * robot.period,
+        spec=ControllerSpec(horizon, cbf, mode),
+        t=tr.t[m],
         x=tr.x[m],
         u=tr.u[m],
         horizon=horizons,
@@ -334,7 +414,7 @@ def to_episode(
         status=tr.status[m],
         ipopt_status=["" for _ in range(steps)],
         x_final=tr.x_final,
-        t_final=steps * robot.period,
+        t_final=float(tr.t_final),
         reached_goal=bool(tr.reached_goal),
         collided=bool(tr.collided),
         timed_out=bool(tr.timed_out),
@@ -349,22 +429,15 @@ def run_scenarios(
     capacity: int | None = None,
     solver: jaxmpc.Options | None = None,
     rules: list[tuple[float, float]] | None = None,
+    mode: str = "fixed",
 ) -> list:
     """Run (scenario, horizon, cbf) jobs in one batched call; returns reference Episodes.
 
-    ``rules`` optionally gives each job its own Algorithm 1 (k, largeHorizon) per unit size.
+    ``rules`` optionally gives each job its own Algorithm 1 (k, largeHorizon) per unit size;
+    ``mode`` is the plant mode (the real-time mode advances by the timing model's τ(N)).
     """
     capacity = capacity or max(1, max(len(s.obstacles) for s, _, _ in jobs))
-    steps = max(int(np.ceil(s.time_limit / robot.period - 1e-9)) for s, _, _ in jobs)
-    st = Static(
-        steps,
-        robot.horizon_max,
-        robot.horizon_min,
-        robot.horizon_rule.multi_obstacle == "last",
-        robot.goal_tolerance,
-        robot.collision_tolerance,
-        solver or jaxmpc.Options(n_max=robot.horizon_max),
-    )
+    st = static_for(robot, max(s.time_limit for s, _, _ in jobs), mode, solver)
     params = [episode_params(s, robot, n, cbf, capacity) for s, n, cbf in jobs]
     if rules is not None:
         params = [
@@ -372,7 +445,7 @@ def run_scenarios(
             for p, (k, big) in zip(params, rules, strict=True)
         ]
     trace = _runner(robot, st)(jax.tree.map(jnp.asarray, stack(params)))
-    return [to_episode(trace, i, s, robot, n, cbf) for i, (s, n, cbf) in enumerate(jobs)]
+    return [to_episode(trace, i, s, robot, n, cbf, mode) for i, (s, n, cbf) in enumerate(jobs)]
 
 
 _RUNNERS: dict = {}

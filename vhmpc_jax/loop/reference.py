@@ -128,10 +128,14 @@ def run_episode(
     robot: RobotConfig,
     spec: ControllerSpec,
     solver: IpoptMPC | None = None,
+    clock: TimingModel | None = None,
 ) -> Episode:
     """Run one closed loop with the IPOPT controller and return the recorded episode.
 
     ``solver`` may be passed to reuse built solvers across runs on the same obstacle kinds.
+    ``clock``: in the real-time mode, take each step's duration from this timing model's
+    τ(N) instead of the measured wall time (what the JAX real-time loop does), so the run
+    is deterministic and comparable with it.
     """
     check_compatible(scenario, robot)
     if spec.horizon is not None and not robot.horizon_min <= spec.horizon <= robot.horizon_max:
@@ -175,6 +179,8 @@ def run_episode(
         guess = warm_start(prev_plan, x, n, shift_steps)
         plan, status, ip_status = mpc_step(solver, x, goal, guess)
         step_s = time.perf_counter() - t_step
+        if clock is not None:
+            step_s = float(clock.solve_time(n))
 
         rows_t.append(t)
         rows_x.append(x)

@@ -89,21 +89,11 @@ class JaxEvaluator:
         import jax.numpy as jnp
 
         from vhmpc_jax.loop import batched
-        from vhmpc_jax.solvers import jaxmpc
 
         self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
         robot = cfg.robot
         self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
-        steps = max(int(np.ceil(s.time_limit / robot.period - 1e-9)) for s in cfg.scenarios)
-        self.static = batched.Static(
-            steps,
-            robot.horizon_max,
-            robot.horizon_min,
-            robot.horizon_rule.multi_obstacle == "last",
-            robot.goal_tolerance,
-            robot.collision_tolerance,
-            jaxmpc.Options(n_max=robot.horizon_max),
-        )
+        self.static = batched.static_for(robot, max(s.time_limit for s in cfg.scenarios), "fixed")
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
         self.runner = batched.make_runner(robot, self.static)
 

@@ -1,0 +1,135 @@
+"""Arithmetic of a JAX function, counted on its jaxpr with loop trip counts, and the CPU's peak.
+
+XLA's cost analysis counts a loop body once, not once per trip, so it cannot count a
+closed loop. This walks the jaxpr instead:
+
+- ``dot_general``: 2·(output size)·(contracted size) flops;
+- elementwise arithmetic and transcendentals: one flop per output element; reductions:
+  one per input element; data movement (slices, gathers, broadcasts, selects of whole
+  arrays counted as elementwise) as listed in ``FREE`` costs nothing;
+- ``scan``: its length times its body; ``while``: ``while_trips`` times its body (the
+  caller says how many trips the loop it times made; nested whiles count once unless
+  their trip count is given); ``cond``: its cheapest branch (the common case in this
+  project: the inertia bracket runs in well under 1 % of the solver's iterations).
+
+An estimate of the arithmetic the program asks for, not of what XLA executes after
+fusion; enough to say what fraction of the CPU's peak a benchmark reaches.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import jax
+
+FREE = {
+    "broadcast_in_dim",
+    "reshape",
+    "squeeze",
+    "expand_dims",
+    "slice",
+    "dynamic_slice",
+    "dynamic_update_slice",
+    "gather",
+    "scatter",
+    "concatenate",
+    "pad",
+    "transpose",
+    "convert_element_type",
+    "iota",
+    "copy",
+    "copy_p",
+    "rev",
+    "stop_gradient",
+    "select_and_scatter_add",
+    "device_put",
+    "pmax",
+    "psum",
+    "sharding_constraint",
+}
+REDUCE = {
+    "reduce_sum",
+    "reduce_max",
+    "reduce_min",
+    "reduce_and",
+    "reduce_or",
+    "argmin",
+    "argmax",
+    "reduce_prod",
+}
+
+
+def _size(aval) -> int:
+    return int(math.prod(getattr(aval, "shape", ()) or (1,)))
+
+
+def _sub(params: dict):
+    for key in ("jaxpr", "call_jaxpr", "fun_jaxpr"):
+        j = params.get(key)
+        if j is not None:
+            return getattr(j, "jaxpr", j)
+    return None
+
+
+def count_jaxpr(jaxpr, while_trips: float = 1.0, _depth: int = 0) -> float:
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        p = eqn.params
+        if name == "dot_general":
+            (lc, _), _ = p["dimension_numbers"]
+            lhs = eqn.invars[0].aval.shape
+            k = math.prod(lhs[i] for i in lc) if lc else 1
+            total += 2.0 * _size(eqn.outvars[0].aval) * k
+        elif name == "scan":
+            total += p["length"] * count_jaxpr(p["jaxpr"].jaxpr, while_trips, _depth + 1)
+        elif name == "while":
+            trips = while_trips if _depth == 0 else 1.0
+            body = count_jaxpr(p["body_jaxpr"].jaxpr, while_trips, _depth + 1)
+            cond = count_jaxpr(p["cond_jaxpr"].jaxpr, while_trips, _depth + 1)
+            total += trips * (body + cond)
+        elif name == "cond":
+            total += min(count_jaxpr(b.jaxpr, while_trips, _depth + 1) for b in p["branches"])
+        elif _sub(p) is not None:
+            total += count_jaxpr(_sub(p), while_trips, _depth)
+        elif name in REDUCE:
+            total += sum(_size(v.aval) for v in eqn.invars)
+        elif name in FREE:
+            continue
+        else:
+            total += sum(_size(v.aval) for v in eqn.outvars)
+    return total
+
+
+def count(fn, *args, while_trips: float = 1.0) -> float:
+    """Flops of ``fn(*args)`` (see the module docstring for what is counted)."""
+    closed = jax.make_jaxpr(fn)(*args)
+    return count_jaxpr(closed.jaxpr, while_trips)
+
+
+def cpu_peak_flops() -> dict:
+    """The CPU's nominal float64 peak: cores × clock × flops per cycle from its vector units.
+
+    Flops per cycle per core: 32 with AVX-512 and FMA (assuming two 512-bit FMA units, so
+    the fraction reported against it is a lower bound), 16 with AVX2 and FMA, 4 otherwise.
+    The clock is /proc/cpuinfo's current "cpu MHz".
+    """
+    cores = len(os.sched_getaffinity(0))
+    mhz, flags = float("nan"), set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("cpu MHz") and math.isnan(mhz):
+                mhz = float(line.split(":", 1)[1])
+            elif line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    per_cycle = 32 if {"avx512f", "fma"} <= flags else 16 if {"avx2", "fma"} <= flags else 4
+    return {
+        "cores": cores,
+        "mhz": mhz,
+        "fp64_flops_per_cycle_per_core": per_cycle,
+        "peak_fp64_flops": cores * mhz * 1e6 * per_cycle,
+    }
