@@ -1,0 +1,314 @@
+"""Deploy: the protocol (Python and the firmware's C), the simulated robot and the controller.
+
+Everything runs on loopback UDP with real sockets and real subprocesses; every wait is
+bounded. The closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the
+wall clock: 60 s of the real-world scenario in about 6 s); latency is given in robot
+time, the watchdog in wall time, as on the robot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vhmpc_jax.config import ConfigError
+from vhmpc_jax.deploy import golden
+from vhmpc_jax.deploy import protocol as P
+
+ROOT = Path(__file__).resolve().parent.parent
+ESP32 = ROOT / "hardware" / "esp32"
+REAL_ROBOT = str(ROOT / "configs" / "robot" / "paper_real.toml")
+REAL_SCENARIO = str(ROOT / "configs" / "scenarios" / "paper_real.toml")
+KEY = bytes(range(100, 132))
+
+
+# ------------------------------------------------------------------ protocol
+
+
+def test_golden_vectors_file_is_what_the_python_implementation_writes():
+    assert (ESP32 / "golden_vectors.txt").read_text() == "\n".join(golden.lines()) + "\n"
+
+
+def test_firmware_protocol_code_passes_the_golden_vectors_when_compiled_for_the_host(tmp_path):
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc, "a C compiler is needed to test the firmware's protocol code"
+    exe = tmp_path / "host_test"
+    subprocess.run(
+        [cc, "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
+         str(ESP32 / "host_test.c"), str(ESP32 / "vhmpc_protocol.c"), "-lm"],
+        check=True,
+    )  # fmt: skip
+    out = subprocess.run(
+        [str(exe), str(ESP32 / "golden_vectors.txt")], capture_output=True, text=True, timeout=30
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("ok ") and int(out.stdout.split()[1]) >= 30
+
+
+f32 = st.floats(-1e3, 1e3, width=32, allow_nan=False)
+u64 = st.integers(0, 2**64 - 1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seq=u64, t=u64, v=f32, w=f32, flags=st.integers(0, 3), flip=st.integers(0, P.CMD_BYTES * 8 - 1))
+def test_commands_round_trip_and_any_flipped_bit_is_rejected(seq, t, v, w, flags, flip):
+    c = P.Command(seq, t, v, w, flags)
+    data = P.encode_command(KEY, c)
+    assert len(data) == P.CMD_BYTES and P.decode_command(KEY, data) == c
+    bad = bytearray(data)
+    bad[flip // 8] ^= 1 << (flip % 8)
+    with pytest.raises(P.Rejected) as err:
+        P.decode_command(KEY, bytes(bad))
+    assert err.value.reason in (P.Drop.FORGED, P.Drop.MALFORMED)
+    with pytest.raises(P.Rejected, match="short"):
+        P.decode_command(KEY, data[: flip // 8])
+    with pytest.raises(P.Rejected, match="oversized"):
+        P.decode_command(KEY, data + b"\x00")
+    with pytest.raises(P.Rejected, match="forged"):
+        P.decode_command(bytes(32), data)
+
+
+@settings(max_examples=100, deadline=None)
+@given(t=st.builds(P.Telemetry, u64, u64, f32, f32, f32, f32, f32, st.integers(0, 7), u64))
+def test_telemetry_round_trips(t):
+    assert P.decode_telemetry(KEY, P.encode_telemetry(KEY, t)) == t
+
+
+@settings(max_examples=200, deadline=None)
+@given(seqs=st.lists(st.integers(0, 300), min_size=1, max_size=80))
+def test_replay_window_accepts_each_sequence_once_and_nothing_64_behind(seqs):
+    w, seen, highest = P.ReplayWindow(), set(), -1
+    for s in seqs:
+        expected = s not in seen and s > highest - P.WINDOW
+        assert w.accept(s) == expected
+        if expected:
+            seen.add(s)
+            highest = max(highest, s)
+
+
+def test_key_comes_from_a_file_or_the_environment_and_bad_keys_are_named(tmp_path, monkeypatch):
+    good = tmp_path / "link.key"
+    good.write_text(KEY.hex() + "\n")
+    assert P.load_key(str(good), False) == KEY
+    monkeypatch.setenv(P.KEY_ENV, KEY.hex())
+    assert P.load_key(None, False) == KEY
+    monkeypatch.delenv(P.KEY_ENV)
+    with pytest.raises(ConfigError, match="--insecure"):
+        P.load_key(None, False)
+    assert P.load_key(None, True) == bytes(32)
+    bad = tmp_path / "short.key"
+    bad.write_text("abcd")
+    with pytest.raises(ConfigError, match=r"short.key: expected 64 hexadecimal characters"):
+        P.load_key(str(bad), False)
+
+
+# ------------------------------------------------------------- processes on loopback
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _key_file(tmp_path) -> str:
+    path = tmp_path / "link.key"
+    path.write_text(KEY.hex())
+    return str(path)
+
+
+def _sim(port, key_file, tmp_path, *extra, duration=60.0):
+    stats = tmp_path / f"sim_{port}.json"
+    cmd = [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", REAL_SCENARIO]
+    cmd += ["--key-file", key_file, "--time-scale", "10", "--duration", str(duration), "--stats", str(stats)]
+    cmd += list(extra)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.8)  # bound its socket
+    return proc, stats
+
+
+def _deploy(port, key_file, log, *extra):
+    return [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", REAL_ROBOT, "--scenario", REAL_SCENARIO,
+            "--link", f"udp://127.0.0.1:{port}", "--key-file", key_file, "--log", str(log),
+            "--time-scale", "10", *extra]  # fmt: skip
+
+
+def _stop(proc) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=30)
+
+
+@pytest.mark.parametrize("impair", [(), ("--loss", "0.1", "--latency-ms", "30", "--seed", "3")])
+def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
+    key_file, port = _key_file(tmp_path), _free_port()
+    sim, stats = _sim(port, key_file, tmp_path, *impair)
+    try:
+        run = subprocess.run(
+            _deploy(port, key_file, tmp_path / "log"), capture_output=True, text=True, timeout=120
+        )
+    finally:
+        _stop(sim)
+    assert run.returncode == 0, run.stderr
+    assert "goal reached" in run.stdout
+    summary = json.loads((tmp_path / "log" / "summary.json").read_text())
+    rows = (tmp_path / "log" / "deploy.csv").read_text().splitlines()
+    assert summary["solves"] > 50 and len(rows) > 50
+    sim_stats = json.loads(stats.read_text())
+    x, y, _ = sim_stats["final_pose"]
+    assert abs(x - 4.0) < 0.15 and abs(y - 4.0) < 0.15  # the robot itself is at the goal
+    assert sim_stats["final_command"] == [0.0, 0.0]
+    if impair:
+        assert sim_stats["lost_in"] > 0 and sim_stats["lost_out"] > 0
+    # never closer to an obstacle than its radius (the controller's own collision check
+    # would have stopped it with exit code 4)
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "log" / "deploy.mcap", "rb") as fh:
+        topics = {ch.topic for _, ch, _ in make_reader(fh).iter_messages()}
+    assert topics == {"/vhmpc/cycle", "/vhmpc/summary"}
+
+
+def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):
+    key_file, port = _key_file(tmp_path), _free_port()
+    sim, stats = _sim(port, key_file, tmp_path, duration=6.0)
+    ctl = subprocess.Popen(
+        _deploy(port, key_file, tmp_path / "log"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        time.sleep(3.0)  # driving by now (about 20 s of robot time)
+        assert ctl.poll() is None
+        ctl.kill()
+        killed_at = time.monotonic()
+        ctl.wait(timeout=10)
+        sim.wait(timeout=30)
+    finally:
+        _stop(sim)
+    s = json.loads(stats.read_text())
+    assert s["watchdog_trips"] >= 1 and s["final_command"] == [0.0, 0.0]
+    # the last trip came after the kill, within the 300 ms watchdog plus one 2 ms physics tick
+    assert 0.0 <= s["last_watchdog_trip_monotonic"] - killed_at <= 0.3 + 0.05
+
+
+class FakeRobot:
+    """The test's own end of the link: records commands, sends whatever telemetry it is told."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.peer = None
+        self.commands: list[tuple[float, P.Command]] = []
+        self.seq = P.Sequence()
+
+    def pump(self, seconds: float, reply=None) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            self.peer = addr
+            self.commands.append((time.monotonic(), P.decode_command(KEY, data)))
+            if reply is not None:
+                for packet in reply(self):
+                    self.sock.sendto(packet, addr)
+
+    def telemetry(self, x=0.0, y=0.0, theta=0.0, seq=None) -> bytes:
+        return P.encode_telemetry(KEY, P.Telemetry(seq or self.seq(), 0, x, y, theta, 0.0, 0.0, 0, 1))
+
+
+def test_controller_drops_and_counts_forged_replayed_and_malformed_telemetry(tmp_path):
+    robot = FakeRobot()
+    ctl = subprocess.Popen(
+        _deploy(robot.port, _key_file(tmp_path), tmp_path / "log", "--link-timeout", "10"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    first = robot.telemetry()
+    forged = bytearray(robot.telemetry())
+    forged[22] ^= 1
+
+    def reply(r):
+        return [
+            first,
+            bytes(forged),
+            first[:-3],
+            first + b"x",
+            b"\x00" * P.TEL_BYTES,
+        ]  # first: a replay after once
+
+    try:
+        robot.pump(3.0, reply)
+    finally:
+        out, err = ctl.communicate(timeout=60)
+    assert ctl.returncode == 3 and "lost link" in err  # only one valid packet ever: the link times out
+    d = json.loads((tmp_path / "log" / "summary.json").read_text())["dropped"]
+    assert (
+        d["forged"] > 0 and d["replayed"] > 0 and d["short"] > 0 and d["oversized"] > 0 and d["malformed"] > 0
+    )
+
+
+def test_stale_pose_makes_the_controller_hold(tmp_path):
+    robot = FakeRobot()
+    args = _deploy(
+        robot.port, _key_file(tmp_path), tmp_path / "log", "--max-pose-age", "2", "--link-timeout", "100"
+    )
+    ctl = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sent = {"n": 0}
+
+    def reply(r):
+        sent["n"] += 1
+        return [r.telemetry()] if sent["n"] <= 2 else []  # then silence: the pose ages
+
+    try:
+        robot.pump(2.5, reply)
+    finally:
+        ctl.send_signal(signal.SIGINT)
+        ctl.communicate(timeout=60)
+    moving = [c for _, c in robot.commands if not c.flags & P.Flag.HOLD]
+    holds_late = [c for t, c in robot.commands[-5:]]
+    assert moving, "the controller drove while the pose was fresh"
+    assert all(c.flags & P.Flag.HOLD and c.v == 0.0 and c.omega == 0.0 for c in holds_late)
+    assert json.loads((tmp_path / "log" / "summary.json").read_text())["stale_holds"] > 0
+
+
+def test_sigint_sends_zero_commands_and_exits_cleanly(tmp_path):
+    robot = FakeRobot()
+    args = _deploy(robot.port, _key_file(tmp_path), tmp_path / "log")
+    ctl = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    robot.pump(1.5, lambda r: [r.telemetry()])
+    assert any(c.v != 0.0 for _, c in robot.commands)
+    ctl.send_signal(signal.SIGINT)
+    robot.pump(1.0)
+    _, err = ctl.communicate(timeout=30)
+    assert ctl.returncode == 130 and "interrupted by SIGINT" in err
+    last = [c for _, c in robot.commands[-3:]]
+    assert all(c.v == 0.0 and c.omega == 0.0 and c.flags & P.Flag.HOLD for c in last)
+
+
+def test_simulated_robot_rejects_forged_replayed_and_malformed_commands(tmp_path):
+    key_file, port = _key_file(tmp_path), _free_port()
+    sim, stats = _sim(port, key_file, tmp_path, duration=2.0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        good = P.encode_command(KEY, P.Command(P.Sequence()(), 0, 5.0, 0.0, 0))  # 5 m/s: clamped
+        forged = bytearray(good)
+        forged[21] ^= 2
+        for packet in (good, good, bytes(forged), good[:10], good + b"\x01", b"VHC2" + good[4:]):
+            s.sendto(packet, ("127.0.0.1", port))
+    sim.wait(timeout=30)
+    st_ = json.loads(stats.read_text())
+    assert st_["accepted"] == 1 and st_["clamped"] == 1
+    assert st_["dropped"] == {"short": 1, "oversized": 1, "malformed": 1, "forged": 1, "replayed": 1}
+    assert os.path.exists(stats)
