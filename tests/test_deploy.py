@@ -312,3 +312,61 @@ def test_simulated_robot_rejects_forged_replayed_and_malformed_commands(tmp_path
     assert st_["accepted"] == 1 and st_["clamped"] == 1
     assert st_["dropped"] == {"short": 1, "oversized": 1, "malformed": 1, "forged": 1, "replayed": 1}
     assert os.path.exists(stats)
+
+
+# ------------------------------------------------------------------ ROS 2 link (no ROS needed)
+
+
+def test_ros_link_url_and_message_conversions():
+    from vhmpc_jax.deploy import ros
+
+    cfg = ros.parse_ros_url(
+        "ros://robot.local:9091?cmd=/hawkbot/cmd_vel&pose=/odom&pose_type=nav_msgs/Odometry"
+    )
+    assert cfg == {"host": "robot.local", "port": 9091, "cmd": "/hawkbot/cmd_vel", "pose": "/odom",
+                   "pose_type": "nav_msgs/Odometry"}  # fmt: skip
+    assert ros.parse_ros_url("ros://10.0.0.2")["pose"] == "/amcl_pose"
+    for bad, why in (("udp://x:1", "expected ros://"), ("ros://h?speed=1", "unknown query key"),
+                     ("ros://h?pose_type=std_msgs/String", "pose_type")):  # fmt: skip
+        with pytest.raises(ConfigError, match=why):
+            ros.parse_ros_url(bad)
+    import math
+
+    for th in (-3.0, -1.0, 0.0, 0.5, 3.1):
+        q = {"x": 0.0, "y": 0.0, "z": math.sin(th / 2), "w": math.cos(th / 2)}
+        assert ros.yaw(q) == pytest.approx(th, abs=1e-12)
+        pose = {"position": {"x": 1.5, "y": -2.0, "z": 0.0}, "orientation": q}
+        assert ros.pose_of(
+            {"pose": {"pose": pose, "covariance": [0.0] * 36}}, ros.POSE_TYPES[0]
+        ) == pytest.approx((1.5, -2.0, th))
+        assert ros.pose_of({"pose": pose}, "geometry_msgs/PoseStamped") == pytest.approx((1.5, -2.0, th))
+    assert ros.twist(0.1, -0.5) == {
+        "linear": {"x": 0.1, "y": 0.0, "z": 0.0},
+        "angular": {"x": 0.0, "y": 0.0, "z": -0.5},
+    }
+
+
+def test_an_external_pose_stream_replaces_the_telemetry_pose(tmp_path):
+    robot, pose_port = FakeRobot(), _free_port()
+    args = _deploy(
+        robot.port, _key_file(tmp_path), tmp_path / "log", "--pose", f"udp://127.0.0.1:{pose_port}"
+    )
+    ctl = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    localiser = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    seq = P.Sequence()
+
+    def reply(r):  # the robot reports odometry at the origin; the localiser says otherwise
+        localiser.sendto(
+            P.encode_telemetry(KEY, P.Telemetry(seq(), 0, 0.5, 0.25, 0.3, 0.0, 0.0, 0, 0)),
+            ("127.0.0.1", pose_port),
+        )
+        return [r.telemetry(0.0, 0.0, 0.0)]
+
+    try:
+        robot.pump(1.5, reply)
+    finally:
+        ctl.send_signal(signal.SIGINT)
+        ctl.communicate(timeout=30)
+        localiser.close()
+    rows = [line.split(",") for line in (tmp_path / "log" / "deploy.csv").read_text().splitlines()[1:]]
+    assert rows and all((float(r[1]), float(r[2])) == (0.5, 0.25) for r in rows)

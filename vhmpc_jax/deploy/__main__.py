@@ -21,9 +21,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.deploy", description=__doc__.splitlines()[0])
     ap.add_argument("--robot", required=True)
     ap.add_argument("--scenario", required=True)
-    ap.add_argument("--link", required=True, help="udp://HOST:PORT of the robot")
+    ap.add_argument(
+        "--link",
+        required=True,
+        help="udp://HOST:PORT of the robot, or ros://HOST:PORT?cmd=...&pose=... (rosbridge)",
+    )
     ap.add_argument("--key-file", help="64 hex characters; or set $VHMPC_LINK_KEY")
     ap.add_argument("--insecure", action="store_true", help="run without a key (all-zero key; warns)")
+    ap.add_argument(
+        "--pose",
+        help="udp://HOST:PORT: an external pose stream (e.g. a localiser) instead of the telemetry pose",
+    )
     ap.add_argument("--log", help="directory for deploy.csv, deploy.mcap and summary.json")
     ap.add_argument("--max-pose-age", type=float, default=1.0, help="s; older poses make the controller hold")
     ap.add_argument("--link-timeout", type=float, default=3.0, help="s without valid telemetry: lost link")
@@ -31,18 +39,29 @@ def main(argv: list[str] | None = None) -> int:
         "--time-scale", type=float, default=1.0, help="run K times faster (simulated robots only)"
     )
     ap.add_argument("--time-limit", type=float, default=None, help="s (default: the scenario's)")
+    ap.add_argument(
+        "--margin", type=float, default=0.02, help="m added to the robot radius in the MPC (default 0.02)"
+    )
+    ap.add_argument(
+        "--codegen", action="store_true", help="compile the MPC's functions to C first (CasADi JIT; needs cc)"
+    )
     args = ap.parse_args(argv)
 
     from vhmpc_jax.deploy import protocol as P
-    from vhmpc_jax.deploy.controller import Exit, UdpLink, run, settings_from
+    from vhmpc_jax.deploy.controller import Exit, PoseListener, UdpLink, run, settings_from
     from vhmpc_jax.deploy.log import DeployLog
 
     try:
         robot = load_robot(args.robot)
         scenario = load_scenario(args.scenario)
         check_compatible(scenario, robot)
-        key = P.load_key(args.key_file, args.insecure)
-        link = UdpLink(args.link, key)
+        if args.link.startswith("ros://"):
+            from vhmpc_jax.deploy.ros import RosbridgeLink
+
+            link = RosbridgeLink(args.link)
+        else:
+            link = UdpLink(args.link, P.load_key(args.key_file, args.insecure))
+        pose_source = PoseListener(args.pose, P.load_key(args.key_file, args.insecure)) if args.pose else None
         if args.time_scale <= 0:
             raise ConfigError(f"--time-scale: expected a positive number, got {args.time_scale}")
     except ConfigError as exc:
@@ -55,9 +74,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     log = DeployLog(__import__("pathlib").Path(args.log)) if args.log else None
     try:
-        outcome = run(robot, scenario, link, settings_from(args), log)
+        outcome = run(robot, scenario, link, settings_from(args), log, pose_source)
     finally:
         link.close()
+        if pose_source is not None:
+            pose_source.close()
     if log is not None:
         log.close({"code": outcome.code, "reason": outcome.reason, **outcome.counters})
     stream = sys.stdout if outcome.code == Exit.GOAL else sys.stderr

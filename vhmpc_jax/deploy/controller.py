@@ -94,6 +94,36 @@ class UdpLink:
         self.sock.close()
 
 
+class PoseListener:
+    """An external pose stream (e.g. a localiser's map-frame poses) replacing the telemetry's.
+
+    It listens on ``udp://HOST:PORT`` for telemetry-format datagrams (signed with the link
+    key; only x, y, θ are used) and offers the same ``poll`` as the robot link.
+    """
+
+    def __init__(self, url: str, key: bytes):
+        self.addr = parse_link(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(self.addr)
+        self.sock.setblocking(False)
+        self.receive = P.Receiver(key, P.decode_telemetry)
+
+    def poll(self) -> list[P.Telemetry]:
+        out = []
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(2048)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            msg = self.receive(data)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 @dataclass
 class Settings:
     max_pose_age: float = 1.0  # s (robot clock) before the controller holds
@@ -102,6 +132,11 @@ class Settings:
     stopped_speed: float = 1e-3  # |v|, |ω| below this count as standing still
     stop_wait: float = 2.0  # s (robot clock) to wait for the robot to stop at the goal
     time_limit: float | None = None  # s (robot clock); default the scenario's
+    codegen: bool = False  # compile the NLP functions to C (CasADi JIT) before the first command
+    keepalive: float = 0.1  # s (wall): resend the last command this often between cycles
+    # m added to the robot radius in the MPC's constraints (not in the collision check): a
+    # margin for what the model does not see (latency, lost datagrams, pose noise)
+    margin: float = 0.02
 
 
 @dataclass
@@ -112,10 +147,16 @@ class Outcome:
 
 
 def run(
-    robot: RobotConfig, scenario: Scenario, link: UdpLink, settings: Settings, log: DeployLog | None
+    robot: RobotConfig,
+    scenario: Scenario,
+    link: UdpLink,
+    settings: Settings,
+    log: DeployLog | None,
+    pose_source: PoseListener | None = None,
 ) -> Outcome:
     spec = ControllerSpec(None, mode="realtime")
-    solver = IpoptMPC(robot, scenario.obstacles)
+    mpc_robot = dataclasses.replace(robot, robot_radius=robot.robot_radius + settings.margin)
+    solver = IpoptMPC(mpc_robot, scenario.obstacles, codegen=settings.codegen)
     solver.prepare(reachable_horizons(robot, scenario, spec))  # every horizon, before the first command
     goal = np.asarray(scenario.goal, float)
     sizes = [ob.size for ob in scenario.obstacles]
@@ -129,7 +170,9 @@ def run(
         stop["signal"] = signum
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    pose: P.Telemetry | None = None
+    tel: P.Telemetry | None = None  # the robot's latest telemetry
+    tel_at = None
+    pose: P.Telemetry | None = None  # the pose in use (telemetry, or the external source)
     pose_at = None
     prev_plan = None
     prev_dist = None
@@ -147,30 +190,50 @@ def run(
         return Outcome(code, reason, counters | {"dropped": link.receive.dropped, "sent": link.sent})
 
     k = 0
+    last_cmd = None  # (v, ω, flags) of the last command, repeated as a keepalive
+
+    def command(v: float, omega: float, flags: int = 0) -> None:
+        nonlocal last_cmd
+        link.send(v, omega, flags)
+        last_cmd = (v, omega, flags)
+
     while True:
         deadline = start + k * wall
-        time.sleep(max(0.0, deadline - time.monotonic()))
+        # Between cycles, repeat the last command every keepalive seconds (wall clock), so
+        # a period longer than the robot's watchdog (the paper's 0.5 s against 300 ms)
+        # does not stop the robot, and a lost datagram costs less than a period.
+        while (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, settings.keepalive))
+            if last_cmd is not None and deadline - time.monotonic() > 0.2 * settings.keepalive:
+                link.send(*last_cmd)
         k += 1
         now = time.monotonic()
         if stop["signal"] is not None:
             name = signal.Signals(stop["signal"]).name
             return finish(Exit.INTERRUPTED, f"interrupted by {name}: zero commands sent")
         for msg in link.poll():
-            if pose is None or msg.seq > pose.seq:
-                pose, pose_at = msg, now
+            if tel is None or msg.seq > tel.seq:
+                tel, tel_at = msg, now
+        if pose_source is None:
+            pose, pose_at = tel, tel_at
+        else:
+            for msg in pose_source.poll():
+                if pose is None or msg.seq > pose.seq:
+                    pose, pose_at = msg, now
         t = robot_time(now)
         if t > limit:
             return finish(Exit.TIMED_OUT, f"timed out after {limit:.1f} s without reaching the goal")
-        if pose is None:
+        if tel is None or pose is None:
             if t > settings.link_timeout:
                 return finish(
                     Exit.LOST_LINK, f"lost link: no valid telemetry from {link.addr[0]}:{link.addr[1]}"
                 )
-            link.send(0.0, 0.0, P.Flag.HOLD)
+            command(0.0, 0.0, P.Flag.HOLD)
             continue
         age = (now - pose_at) * settings.time_scale
-        if age > settings.link_timeout:
-            return finish(Exit.LOST_LINK, f"lost link: no valid telemetry for {age:.1f} s")
+        silent = (now - tel_at) * settings.time_scale
+        if silent > settings.link_timeout:
+            return finish(Exit.LOST_LINK, f"lost link: no valid telemetry for {silent:.1f} s")
         counters["cycles"] += 1
         x = np.array([pose.x, pose.y, pose.theta], float)
         row = {
@@ -179,28 +242,28 @@ def run(
             "y": x[1],
             "theta": x[2],
             "pose_age_s": age,
-            "meas_v": pose.v,
-            "meas_omega": pose.omega,
-            "robot_status": pose.status,
+            "meas_v": tel.v,
+            "meas_omega": tel.omega,
+            "robot_status": tel.status,
         }
         if age > settings.max_pose_age:
             counters["stale_holds"] += 1
-            link.send(0.0, 0.0, P.Flag.HOLD)
+            command(0.0, 0.0, P.Flag.HOLD)
             _log(log, row | {"v": 0.0, "omega": 0.0, "horizon": 0, "solve_ms": 0.0, "status": "stale_hold"})
             continue
         if scenario.obstacles:
             clearance = float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
             if clearance < -robot.collision_tolerance:
-                link.send(0.0, 0.0, P.Flag.ESTOP)
+                command(0.0, 0.0, P.Flag.ESTOP)
                 return finish(
                     Exit.COLLISION_RISK, f"collision risk: clearance {clearance:.3f} m at {x.round(3)}"
                 )
         if goal_error(x, goal) <= robot.goal_tolerance:
-            link.send(0.0, 0.0, P.Flag.HOLD)
+            command(0.0, 0.0, P.Flag.HOLD)
             goal_since = goal_since if goal_since is not None else t
             _log(log, row | {"v": 0.0, "omega": 0.0, "horizon": 0, "solve_ms": 0.0, "status": "goal_hold"})
-            still = abs(pose.v) < settings.stopped_speed and abs(pose.omega) < settings.stopped_speed
-            if still and pose.cmd_seq > 0:
+            still = abs(tel.v) < settings.stopped_speed and abs(tel.omega) < settings.stopped_speed
+            if still and tel.cmd_seq > 0:
                 return finish(Exit.GOAL, f"goal reached at t = {t:.1f} s and the robot stopped")
             if t - goal_since > settings.stop_wait:
                 return finish(Exit.GOAL, f"goal reached at t = {t:.1f} s (the robot did not report a stop)")
@@ -223,7 +286,7 @@ def run(
         if status.name == "FALLBACK":
             counters["fallbacks"] += 1
         u = np.clip(u, robot.u_min, robot.u_max)
-        link.send(u[0], u[1])
+        command(float(u[0]), float(u[1]))
         prev_plan, prev_dist = plan, dist
         _log(
             log,
@@ -250,6 +313,8 @@ def settings_from(args) -> Settings:
         link_timeout=args.link_timeout,
         time_scale=args.time_scale,
         time_limit=args.time_limit,
+        codegen=args.codegen,
+        margin=args.margin,
     )
 
 

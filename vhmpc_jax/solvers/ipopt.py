@@ -54,11 +54,17 @@ class _Built:
 class IpoptMPC:
     """Builds and caches one IPOPT solver per horizon; solves warm-started problems.
 
-    ``cbf=True`` uses the discrete CBF constraint with the robot file's γ.
+    ``cbf=True`` uses the discrete CBF constraint with the robot file's γ. ``codegen=True``
+    compiles the NLP's functions (cost, constraints, their derivatives) to C with CasADi's
+    JIT and the system compiler, instead of CasADi's virtual machine: the same problem,
+    a faster evaluation per IPOPT iteration (``python -m vhmpc_jax.deploy.bench``).
     """
 
-    def __init__(self, robot: RobotConfig, obstacles: tuple[Obstacle, ...], cbf: bool = False):
+    def __init__(
+        self, robot: RobotConfig, obstacles: tuple[Obstacle, ...], cbf: bool = False, codegen: bool = False
+    ):
         self.robot = robot
+        self.codegen = codegen
         self.kinds = tuple(ob.kind for ob in obstacles)
         self.obstacle_params = np.array([ob.params for ob in obstacles], dtype=float).reshape(-1)
         self.cbf = cbf
@@ -118,6 +124,8 @@ class IpoptMPC:
         lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(rb.u_min, n)])
         ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(rb.u_max, n)])
         opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
+        if self.codegen:
+            opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
         try:
             solver = ca.nlpsol(f"mpc_N{n}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts)
         except RuntimeError as exc:
