@@ -77,7 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=str(SCENARIOS / "paper_real.toml"), help="with --log: its scenario")
     args = ap.parse_args(argv)
     if args.log:
-        print(f"wrote {plot_log(args.log, args.out if args.out != 'runs/fig10' else args.log, args.scenario)}")
+        out = args.out if args.out != "runs/fig10" else args.log  # by default beside the log
+        print(f"wrote {plot_log(args.log, out, args.scenario)}")
         return 0
     print(metrics_table(run(args.out)))
     return 0

@@ -244,3 +244,40 @@ def test_cli_reports_a_bad_file_in_one_line_without_traceback(tmp_path):
 def test_rule_conversion_is_per_unit_size(robot):
     r = robot.with_rule(threshold=1.2, large_horizon=10).horizon_rule
     assert r.k == pytest.approx(1.2 / math.sqrt(2)) and r.large_per_size == pytest.approx(10 / math.sqrt(2))
+
+
+def test_random_obstacle_fields_are_seeded_clear_of_start_and_goal_and_validated(tmp_path):
+    from vhmpc_jax.config import CONFIG_DIR, load_scenario_set
+
+    path = CONFIG_DIR / "scenarios" / "random_fields.toml"
+    a, b = load_scenario_set(path), load_scenario_set(path)
+    assert len(a.scenarios) == 8 and a == b  # the seed fixes every field
+    fields = {s.obstacles for s in a.scenarios}
+    assert len(fields) == 8 and all(len(f) == 3 for f in fields)
+    for s in a.scenarios:
+        for ob in s.obstacles:
+            for pose in (s.start, s.goal):
+                assert float(ob.signed_distance(np.array(pose[:2]))) > 0.6
+    bad = tmp_path / "bad.toml"
+    base = f'name = "x"\nscenario = "{CONFIG_DIR}/scenarios/paper_train.toml"\n'
+    for table, message in (
+        (
+            "fields = 0\ncount = 1\nseed = 1\nx = [0, 1]\ny = [0, 1]\nsize = [0.1, 0.2]",
+            "random_obstacles.fields",
+        ),
+        (
+            "fields = 1\ncount = 1\nseed = 1\nx = [0, 1]\ny = [0, 1]\nsize = [0.2, 0.1]",
+            "random_obstacles.size",
+        ),
+        (
+            "fields = 1\ncount = 1\nseed = 1\nx = [0, 1]\ny = [0, 1]\nsize = [0.1, 0.2]\nkinds = ['star']",
+            "kinds",
+        ),
+        (
+            "fields = 1\ncount = 1\nseed = 1\nx = [0, 1]\ny = [0, 1]\nsize = [0.1, 0.2]\nshape = 1",
+            "unknown key",
+        ),
+    ):
+        bad.write_text(base + "[random_obstacles]\n" + table + "\n")
+        with pytest.raises(ConfigError, match=message):
+            load_scenario_set(bad)

@@ -180,7 +180,10 @@ def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
     assert topics == {"/vhmpc/cycle", "/vhmpc/summary"}
     from experiments.fig10 import main as fig10
 
-    assert fig10(["--log", str(tmp_path / "log")]) == 0 and (tmp_path / "log" / "fig10_deploy.png").stat().st_size
+    assert (
+        fig10(["--log", str(tmp_path / "log")]) == 0
+        and (tmp_path / "log" / "fig10_deploy.png").stat().st_size
+    )
 
 
 def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):

@@ -236,3 +236,63 @@ def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
     # fixed mode: the JAX and IPOPT objectives agree (docs/jax.md gives the measured gaps)
     for r in val:
         assert float(r["real_time_fun_rel_diff"]) < 0.01 and float(r["safe_fun_rel_diff"]) < 0.05
+
+
+def _summary(rtf, safe, reached=True, fallback=0):
+    return dict(
+        reached_goal=reached,
+        collided=False,
+        timed_out=not reached,
+        real_time_fun=rtf,
+        safe_fun=safe,
+        solve_status_counts={"fallback": fallback},
+        time_to_goal_s=17.0 if reached else None,
+        modelled_solves_per_s=500.0,
+        solves_per_s=500.0,
+        min_clearance_m=0.0,
+        rms_curvature_en_route=0.5,
+        horizons=[2, 16],
+    )
+
+
+def test_objectives_aggregate_mean_or_worst_and_failures_score_the_failure_score():
+    from vhmpc_jax.config import RobotConfig
+    from vhmpc_jax.tune.evaluate import aggregate
+
+    robot = RobotConfig()
+    eps = [
+        [_summary(-300.0, 20.0), _summary(-200.0, 30.0)],
+        [_summary(-400.0, 25.0), _summary(0.0, 0.0, False)],
+    ]
+    F, cols = aggregate(eps, robot, "mean")
+    assert F.tolist() == [[-250.0, 25.0], [(-400.0 + 10_000.0) / 2, (25.0 + 10_000.0) / 2]]
+    assert cols["failed_episodes"].tolist() == [0, 1] and cols["reached_goal"].tolist() == [2, 1]
+    F, _ = aggregate(eps, robot, "worst")
+    assert F.tolist() == [[-200.0, 30.0], [10_000.0, 10_000.0]]
+    F, _ = aggregate([[_summary(-300.0, 20.0, fallback=1)]], robot, "mean")
+    assert F.tolist() == [[10_000.0, 10_000.0]]  # a fallback solve is a failed run
+
+
+def test_robust_mode_evaluates_every_scenario_of_a_set(tmp_path):
+    from vhmpc_jax.config import CONFIG_DIR, load_scenario_set
+
+    two = load_scenario_set(CONFIG_DIR / "scenarios" / "random_fields.toml").scenarios[:2]
+    cfg = _cfg(generations=0, aggregate="worst")
+    cfg = type(cfg)(**{**cfg.__dict__, "scenarios": two})
+    st_ = run_search(cfg, tmp_path / "r", resume=False, progress=False)
+    from vhmpc_jax.tune.evaluate import aggregate, ipopt_summaries
+
+    F, _ = aggregate(ipopt_summaries(cfg, st_.history[:, 1:3], workers=1), cfg.robot, "worst")
+    assert np.allclose(F, st_.history[:, 3:5])  # worst over both fields, as recorded
+
+
+def test_jax_evaluator_keeps_one_batch_shape_and_padding_does_not_change_results():
+    from vhmpc_jax.tune.evaluate import JaxEvaluator
+
+    cfg = load_tune_config(TUNE / "demo.toml").with_overrides(population=4)
+    ev = JaxEvaluator(cfg, 4)
+    X = np.array([[0.5, 16.0], [1.2, 8.0], [2.0, 20.0], [0.9, 16.0]])
+    F4, _ = ev(X)
+    F3, _ = ev(X[:3])  # a shrunken offspring set: padded to 4, padding dropped
+    assert ev.runner.jitted._cache_size() == 1
+    assert np.array_equal(F3, F4[:3])

@@ -268,14 +268,68 @@ def load_scenario_set(path: str | Path) -> ScenarioSet:
         theta = rt.number("theta", 0.0)
         rt.finish()
         starts.extend(tuple(s) for s in random_starts(seed, count, xr, yr, theta))
+    fields = _random_fields(top.table("random_obstacles"), base)
     top.finish()
     if not starts:
         raise top.fail("starts", "at least one start (base start, starts or random_starts)", [])
     scenarios = []
-    for i, s in enumerate(starts):
-        _check_pose_free(top, f"starts[{i}]", s, base.obstacles)
-        scenarios.append(base.with_start(s, name=f"{base.name}#{i:02d}"))
+    for f, obstacles in enumerate(fields):
+        for i, s in enumerate(starts):
+            _check_pose_free(top, f"starts[{i}]", s, obstacles)
+            tag = f"{base.name}#{i:02d}" if len(fields) == 1 else f"{base.name}#f{f:02d}s{i:02d}"
+            scenarios.append(dataclasses.replace(base.with_start(s, name=tag), obstacles=obstacles))
     return ScenarioSet(set_name, tuple(scenarios), name)
+
+
+def _random_fields(rt: _Table, base: Scenario) -> list[tuple[Obstacle, ...]]:
+    """Obstacle fields of a scenario set's ``[random_obstacles]`` table (or the base's alone).
+
+    ``fields`` fields of ``count`` obstacles each (boxes and circles alternately drawn by
+    ``kinds``), sizes (box side, circle diameter) uniform in ``size``, centres uniform in
+    ``x`` × ``y``, NumPy PCG64 with ``seed``; an obstacle that comes within ``clearance``
+    m of the start or the goal is drawn again. ``keep_base`` keeps the base's obstacles.
+    """
+    if not rt.data:
+        return [base.obstacles]
+    fields = rt.integer("fields", check=lambda v: v >= 1, expected="a positive integer")
+    count = rt.integer("count", check=lambda v: v >= 1, expected="a positive integer")
+    seed = rt.integer("seed", check=lambda v: v >= 0, expected="a non-negative integer")
+    ranges = {}
+    for key in ("x", "y", "size"):
+        ranges[key] = rt.vector(key, 2, expected="[min, max] with min < max")
+        if not ranges[key][0] < ranges[key][1] or (key == "size" and ranges[key][0] <= 0):
+            expected = "[min, max] with 0 < min < max" if key == "size" else "[min, max] with min < max"
+            raise rt.fail(key, expected, list(ranges[key]))
+    kinds = rt._raw("kinds", ["box", "circle"], "a list of 'box' and/or 'circle'")
+    if not isinstance(kinds, list) or not kinds or any(k not in ("box", "circle") for k in kinds):
+        raise rt.fail("kinds", "a list of 'box' and/or 'circle'", kinds)
+    clearance = rt.number("clearance", 0.5, check=lambda v: v >= 0, expected="a non-negative distance in m")
+    keep = rt._raw("keep_base", False, "true or false")
+    if not isinstance(keep, bool):
+        raise rt.fail("keep_base", "true or false", keep)
+    rt.finish()
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(fields):
+        obstacles = list(base.obstacles) if keep else []
+        for j in range(count):
+            for _attempt in range(1000):
+                c = (rng.uniform(*ranges["x"]), rng.uniform(*ranges["y"]))
+                size = rng.uniform(*ranges["size"])
+                kind = kinds[j % len(kinds)]
+                if kind == "box":
+                    ob = Obstacle.box((c[0] - size / 2, c[1] - size / 2), (c[0] + size / 2, c[1] + size / 2))
+                else:
+                    ob = Obstacle.circle(c, size / 2)
+                if all(
+                    float(ob.signed_distance(np.array(p[:2]))) > clearance for p in (base.start, base.goal)
+                ):
+                    obstacles.append(ob)
+                    break
+            else:
+                raise rt.fail("clearance", "a clearance the field can keep around start and goal", clearance)
+        out.append(tuple(obstacles))
+    return out
 
 
 # --------------------------------------------------------------------------- robot

@@ -378,6 +378,7 @@ def make_runner(robot: RobotConfig, st: Static):
         out = jitted(params)
         return jax.tree.map(lambda a: a[:b], out) if pad else out
 
+    run.jitted = jitted  # e.g. jitted._cache_size(): one compilation per batch shape
     return run
 
 
