@@ -128,20 +128,20 @@ def _key_file(tmp_path) -> str:
     return str(path)
 
 
-def _sim(port, key_file, tmp_path, *extra, duration=60.0):
+def _sim(port, key_file, tmp_path, *extra, duration=60.0, scale="10"):
     stats = tmp_path / f"sim_{port}.json"
     cmd = [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", REAL_SCENARIO]
-    cmd += ["--key-file", key_file, "--time-scale", "10", "--duration", str(duration), "--stats", str(stats)]
+    cmd += ["--key-file", key_file, "--time-scale", scale, "--duration", str(duration), "--stats", str(stats)]
     cmd += list(extra)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(0.8)  # bound its socket
     return proc, stats
 
 
-def _deploy(port, key_file, log, *extra):
+def _deploy(port, key_file, log, *extra, scale="10"):
     return [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", REAL_ROBOT, "--scenario", REAL_SCENARIO,
             "--link", f"udp://127.0.0.1:{port}", "--key-file", key_file, "--log", str(log),
-            "--time-scale", "10", *extra]  # fmt: skip
+            "--time-scale", scale, *extra]  # fmt: skip
 
 
 def _stop(proc) -> None:
@@ -184,6 +184,25 @@ def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
         fig10(["--log", str(tmp_path / "log")]) == 0
         and (tmp_path / "log" / "fig10_deploy.png").stat().st_size
     )
+
+
+@pytest.mark.slow
+def test_deploy_in_real_time_with_loss_and_latency_reaches_the_goal(tmp_path):
+    # The same run on the wall clock (about 60 s): the 0.5 s period against the 300 ms
+    # watchdog, 30 ms of latency and 10 % loss as a robot on Wi-Fi would see them.
+    key_file, port = _key_file(tmp_path), _free_port()
+    impair = ("--loss", "0.1", "--latency-ms", "30", "--seed", "5")
+    sim, stats = _sim(port, key_file, tmp_path, *impair, duration=150.0, scale="1")
+    try:
+        args = _deploy(port, key_file, tmp_path / "log", scale="1")
+        run = subprocess.run(args, capture_output=True, text=True, timeout=200)
+    finally:
+        _stop(sim)
+    assert run.returncode == 0, run.stderr
+    s = json.loads(stats.read_text())
+    assert s["lost_in"] > 0 and abs(s["final_pose"][0] - 4.0) < 0.15 and abs(s["final_pose"][1] - 4.0) < 0.15
+    # the keepalive kept the watchdog from tripping while driving (at most at the start/end)
+    assert s["watchdog_trips"] <= 2
 
 
 def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):

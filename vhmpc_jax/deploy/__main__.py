@@ -5,7 +5,8 @@
         --key-file ~/.config/vhmpc/link.key --log runs/deploy
 
 Exits 0 when the goal is reached and the robot stopped; otherwise non-zero with a one-line
-reason: 2 bad configuration, 3 lost link, 4 collision risk, 5 timed out, 130 interrupted
+reason: 2 bad configuration, 3 lost link, 4 collision risk, 5 timed out, 6 stale pose
+(an external pose source silent for the link timeout), 130 interrupted
 (SIGINT/SIGTERM; zero commands are sent first). See hardware/PROTOCOL.md for the link.
 """
 

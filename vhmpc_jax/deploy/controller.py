@@ -45,6 +45,7 @@ class Exit:
     LOST_LINK = 3
     COLLISION_RISK = 4
     TIMED_OUT = 5
+    STALE_POSE = 6
     INTERRUPTED = 130
 
 
@@ -234,6 +235,8 @@ def run(
         silent = (now - tel_at) * settings.time_scale
         if silent > settings.link_timeout:
             return finish(Exit.LOST_LINK, f"lost link: no valid telemetry for {silent:.1f} s")
+        if age > settings.link_timeout:  # the telemetry is alive but the pose source is not
+            return finish(Exit.STALE_POSE, f"stale pose: the pose source is silent for {age:.1f} s")
         counters["cycles"] += 1
         x = np.array([pose.x, pose.y, pose.theta], float)
         row = {

@@ -207,7 +207,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         grown = jnp.arange(N)[:, None] >= jnp.maximum(c.n_prev, 1)
         Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
-        sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver)
+        sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver, warm=c.has_prev)
         U_use = jnp.where(sol.ok, sol.U, Ug)
         lam_use = jnp.where(sol.ok, sol.lam, lam_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)

@@ -290,6 +290,9 @@ class Options(NamedTuple):
     n_max: int = 20
     iters: int = 30
     mu0: float = 1e-2
+    # μ to start from when the solve is warm-started from the previous step's plan and
+    # multipliers (None: mu0 as from a cold start). IPOPT's own start here is mu_init = 1e-4.
+    mu0_warm: float | None = None
     mu_factor: float = 0.5
     mu_min: float = 1e-9
     slack0: float = 1e-3  # a violated constraint starts from this slack
@@ -309,7 +312,9 @@ class Options(NamedTuple):
     batch_axis: str | None = None
 
 
-def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None) -> Solution:
+def solve(
+    w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None, warm=False
+) -> Solution:
     """Primal-dual interior point on the single-shooting problem (IPOPT's method, condensed).
 
     Inequalities g(u) ≥ 0 are the obstacle/CBF constraints of active stages and the input
@@ -342,8 +347,8 @@ def solve(w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None =
     s = jnp.maximum(g0, opt.slack0)
     zc = jnp.where(act, z0.reshape(-1), 0.0)
     z = jnp.concatenate([zc, jnp.zeros(2 * nu_)])
-    z = jnp.maximum(z, opt.mu0 / s)
-    mu = jnp.asarray(opt.mu0, u.dtype)
+    mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
+    z = jnp.maximum(z, mu / s)
     d_rows = N * obs.codes.shape[0]
     eye = jnp.eye(nu_, dtype=u.dtype)
 
