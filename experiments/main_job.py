@@ -4,7 +4,8 @@
                                    [--eval-mode fixed|realtime]
 
 1. NSGA-II over the batched JAX simulator on the training scenario (``--config``;
-   resumes ``OUT/tune`` when it holds a run of the same configuration);
+   resumes ``OUT/tune`` when it holds a run of the same configuration), and a grid over
+   the decision space (``grid.distances`` × every horizon) for the front's reference;
 2. the selected solution and front members re-evaluated by the IPOPT reference
    (``OUT/tune/validation.csv``);
 3. the evaluation scenario with the selected (threshold, horizon) beside the fixed
@@ -25,7 +26,7 @@ from vhmpc_jax.config import load_scenario
 from vhmpc_jax.io.plots import plot_horizon, plot_paths
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.tune.config import load_tune_config
-from vhmpc_jax.tune.report import write_outputs
+from vhmpc_jax.tune.report import grid_search, write_outputs
 from vhmpc_jax.tune.search import run_search
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/demo")
     ap.add_argument("--config", default=str(ROOT / "configs" / "tune" / "demo.toml"))
     ap.add_argument("--eval-mode", choices=("fixed", "realtime"), default="fixed")
+    ap.add_argument("--no-grid", action="store_true", help="skip the grid over the decision space")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -45,8 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     st = run_search(cfg, out / "tune", resume=True, progress=not args.no_progress)
     stages["tune (NSGA-II, JAX evaluator)"] = time.perf_counter() - t0
+    grid = None
+    if not args.no_grid:
+        t0 = time.perf_counter()
+        grid = grid_search(cfg)
+        stages[f"grid ({cfg.grid_distances} distances x every horizon, JAX)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    summary = write_outputs(cfg, st, out / "tune")
+    summary = write_outputs(cfg, st, out / "tune", grid=grid)
     stages["IPOPT validation and tuning outputs"] = time.perf_counter() - t0
 
     sel = summary["selected"]
