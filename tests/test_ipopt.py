@@ -117,3 +117,29 @@ def test_when_every_solve_fails_the_shifted_plan_is_applied(train, robot):
     assert status == SolveStatus.FALLBACK
     assert ipopt_status == "Maximum_Iterations_Exceeded"
     assert plan is guess
+
+
+def test_warm_started_multipliers_give_the_same_solutions_in_fewer_iterations(real, real_robot):
+    # The deploy controller warm-starts IPOPT's multipliers (shifted like the plan). Along
+    # the reference's own closed loop it must find the same first controls (to IPOPT's
+    # tolerance: 1e-6) in fewer iterations on average.
+    import numpy as np
+
+    from vhmpc_jax.horizon import warm_start
+    from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+    from vhmpc_jax.solvers.ipopt import IpoptMPC
+
+    ep = run_episode(real, real_robot, ControllerSpec(20))
+    goal = np.asarray(real.goal)
+    runs = {}
+    for warm in (False, True):
+        solver = IpoptMPC(real_robot, real.obstacles, warm_duals=warm)
+        prev, u0, iters = None, [], []
+        for x in ep.x:
+            res = solver.solve(x, goal, warm_start(prev, x, 20, 1))
+            prev = res.plan
+            u0.append(res.plan.U[0])
+            iters.append(res.iterations)
+        runs[warm] = (np.array(u0), np.mean(iters))
+    assert np.abs(runs[True][0] - runs[False][0]).max() < 1e-6
+    assert runs[True][1] < 0.75 * runs[False][1]

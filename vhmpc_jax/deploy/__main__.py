@@ -44,6 +44,11 @@ def main(argv: list[str] | None = None) -> int:
         "--margin", type=float, default=0.02, help="m added to the robot radius in the MPC (default 0.02)"
     )
     ap.add_argument(
+        "--cold-duals",
+        action="store_true",
+        help="start IPOPT's multipliers afresh each cycle (as the reference)",
+    )
+    ap.add_argument(
         "--codegen", action="store_true", help="compile the MPC's functions to C first (CasADi JIT; needs cc)"
     )
     args = ap.parse_args(argv)

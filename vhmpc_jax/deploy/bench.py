@@ -1,11 +1,13 @@
 """``python -m vhmpc_jax.deploy.bench --out DIR``: per-cycle controller latency, plain vs compiled.
 
-One deploy cycle without the wait: Algorithm 1, the warm start, the IPOPT step (warm →
-stall → cold → fallback), the command's encoding and HMAC and a ``sendto`` on loopback.
-It runs over the states of the IPOPT closed loop of the real-world scenario with the real
-robot's file at a fixed horizon (``--horizon``, default 20: the issue's measure), for the
-plain CasADi build and the build whose functions CasADi compiles to C (``codegen``),
-alternating cycle by cycle so both see the same machine load. Writes ``latency.json``
+One deploy cycle without the wait: the warm start, the IPOPT step (warm → stall → cold →
+fallback), the command's encoding and HMAC and a ``sendto`` on loopback. It runs over the
+states of the IPOPT closed loop of the real-world scenario with the real robot's file at a
+fixed horizon (``--horizon``, default 20: the issue's measure), for four builds: plain
+CasADi, its functions compiled to C (``codegen``), IPOPT's multipliers warm-started
+(``warm_duals``, the deploy default) and both, alternating cycle by cycle so all see the
+same machine load; ``max_u0_diff`` is each build's largest first-control difference
+from the plain one. Writes ``latency.json``
 (p50/p90/p99/max in ms per build, the build times, the machine). A benchmark, not a test.
 """
 
@@ -38,9 +40,15 @@ def main(argv: list[str] | None = None) -> int:
     goal = np.asarray(scenario.goal, float)
     states = run_episode(scenario, robot, ControllerSpec(args.horizon)).x
     builds, build_s = {}, {}
-    for name, codegen in (("plain", False), ("codegen", True)):
+    variants = (
+        ("plain", False, False),
+        ("codegen", True, False),
+        ("warm_duals", False, True),
+        ("both", True, True),
+    )
+    for name, codegen, warm in variants:
         t0 = time.perf_counter()
-        builds[name] = IpoptMPC(robot, scenario.obstacles, codegen=codegen)
+        builds[name] = IpoptMPC(robot, scenario.obstacles, codegen=codegen, warm_duals=warm)
         builds[name].prepare([args.horizon])
         build_s[name] = time.perf_counter() - t0
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -48,14 +56,20 @@ def main(argv: list[str] | None = None) -> int:
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     key, seq = bytes(range(32)), P.Sequence()
     times: dict[str, list[float]] = {name: [] for name in builds}
+    u0: dict[str, list] = {name: [] for name in builds}
     prev = {name: None for name in builds}
     for _ in range(args.repeats):
+        # each pass is a fresh run: no plan and no multipliers carried from the goal to the start
+        prev = {name: None for name in builds}
+        for solver in builds.values():
+            solver.forget()
         for x in states:
             for name, solver in builds.items():
                 t0 = time.perf_counter()
                 guess = warm_start(prev[name], x, args.horizon, 1)
                 plan, _, _ = mpc_step(solver, x, goal, guess)
                 u = plan.U[0]
+                u0[name].append(u.copy())
                 out.sendto(
                     P.encode_command(key, P.Command(seq(), 0, float(u[0]), float(u[1]))), sink.getsockname()
                 )
@@ -72,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         ms = np.asarray(t) * 1e3
         result[name] = {q: float(np.percentile(ms, int(q[1:]))) for q in ("p50", "p90", "p99")}
         result[name]["max"] = float(ms.max())
+        result[name]["max_u0_diff"] = float(np.abs(np.array(u0[name]) - np.array(u0["plain"])).max())
         r = result[name]
         print(f"{name:8s} p50 {r['p50']:.2f} ms  p99 {r['p99']:.2f} ms  (build {build_s[name]:.1f} s)")
     path = write_json(result, Path(args.out) / "latency.json")

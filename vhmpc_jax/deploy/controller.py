@@ -134,6 +134,7 @@ class Settings:
     stop_wait: float = 2.0  # s (robot clock) to wait for the robot to stop at the goal
     time_limit: float | None = None  # s (robot clock); default the scenario's
     codegen: bool = False  # compile the NLP functions to C (CasADi JIT) before the first command
+    warm_duals: bool = True  # warm-start IPOPT's multipliers (same solutions, ~half the iterations)
     keepalive: float = 0.1  # s (wall): resend the last command this often between cycles
     # m added to the robot radius in the MPC's constraints (not in the collision check): a
     # margin for what the model does not see (latency, lost datagrams, pose noise)
@@ -157,7 +158,7 @@ def run(
 ) -> Outcome:
     spec = ControllerSpec(None, mode="realtime")
     mpc_robot = dataclasses.replace(robot, robot_radius=robot.robot_radius + settings.margin)
-    solver = IpoptMPC(mpc_robot, scenario.obstacles, codegen=settings.codegen)
+    solver = IpoptMPC(mpc_robot, scenario.obstacles, codegen=settings.codegen, warm_duals=settings.warm_duals)
     solver.prepare(reachable_horizons(robot, scenario, spec))  # every horizon, before the first command
     goal = np.asarray(scenario.goal, float)
     sizes = [ob.size for ob in scenario.obstacles]
@@ -318,6 +319,7 @@ def settings_from(args) -> Settings:
         time_limit=args.time_limit,
         codegen=args.codegen,
         margin=args.margin,
+        warm_duals=not args.cold_duals,
     )
 
 

@@ -113,11 +113,11 @@ def mpc_step(solver: IpoptMPC, x: np.ndarray, goal: np.ndarray, guess: Plan) -> 
     if res.success:
         if np.all(np.abs(res.plan.U[0]) < STALL_CONTROL) and goal_error(x, goal) > STALL_GOAL_DISTANCE:
             stall_guess = Plan(np.repeat(goal[None, :], n + 1, axis=0), np.zeros((n, 2)))
-            retry = solver.solve(x, goal, stall_guess)
+            retry = solver.solve(x, goal, stall_guess, retry=True)
             if retry.success:
                 return retry.plan, SolveStatus.STALL_RESTART, retry.return_status
         return res.plan, SolveStatus.SOLVED, res.return_status
-    cold = solver.solve(x, goal, cold_start(x, n))
+    cold = solver.solve(x, goal, cold_start(x, n), retry=True)
     if cold.success:
         return cold.plan, SolveStatus.COLD_RESTART, cold.return_status
     return guess, SolveStatus.FALLBACK, cold.return_status

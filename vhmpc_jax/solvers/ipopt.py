@@ -24,7 +24,7 @@ import numpy as np
 from vhmpc_jax import problem
 from vhmpc_jax.config import ConfigError, RobotConfig
 from vhmpc_jax.dynamics import rk4_step
-from vhmpc_jax.horizon import Plan
+from vhmpc_jax.horizon import Plan, carry_over_indices
 from vhmpc_jax.obstacles import Obstacle
 from vhmpc_jax.ops import casadi_ops
 
@@ -61,21 +61,28 @@ class IpoptMPC:
     """
 
     def __init__(
-        self, robot: RobotConfig, obstacles: tuple[Obstacle, ...], cbf: bool = False, codegen: bool = False
+        self,
+        robot: RobotConfig,
+        obstacles: tuple[Obstacle, ...],
+        cbf: bool = False,
+        codegen: bool = False,
+        warm_duals: bool = False,
     ):
         self.robot = robot
         self.codegen = codegen
+        # Warm-start IPOPT's multipliers too (``warm_start_init_point``), from the previous
+        # solve's, shifted and resized like the plan: the same solutions (to ~1e-8 along
+        # the paper's loops) in about half the iterations. Used by the deploy controller;
+        # the reference loop, like the paper's code, starts the multipliers afresh.
+        self.warm_duals = warm_duals
+        self._duals: tuple[int, np.ndarray, np.ndarray] | None = None  # (n, lam_g, lam_x)
+        self._warm_cache: dict[int, _Built] = {}
         self.kinds = tuple(ob.kind for ob in obstacles)
         self.obstacle_params = np.array([ob.params for ob in obstacles], dtype=float).reshape(-1)
         self.cbf = cbf
         self._cache: dict[int, _Built] = {}
         self.builds = 0
         self.build_s = 0.0
-
-    def prepare(self, horizons: Iterable[int]) -> None:
-        """Build the solvers for ``horizons`` now, so no solve ever pays for a build."""
-        for n in horizons:
-            self._get(int(n))
 
     def set_obstacles(self, obstacles: tuple[Obstacle, ...]) -> None:
         """Move or resize obstacles (same kinds, same order) without rebuilding anything."""
@@ -84,15 +91,41 @@ class IpoptMPC:
             raise ValueError(f"obstacle kinds {kinds} differ from the built solvers' {self.kinds}")
         self.obstacle_params = np.array([ob.params for ob in obstacles], dtype=float).reshape(-1)
 
-    def _get(self, n: int) -> _Built:
-        if n not in self._cache:
+    def _get(self, n: int, warm: bool = False) -> _Built:
+        cache = self._warm_cache if warm else self._cache
+        if n not in cache:
             t0 = time.perf_counter()
-            self._cache[n] = self._build(n)
+            cache[n] = self._build(n, warm)
             self.build_s += time.perf_counter() - t0
             self.builds += 1
-        return self._cache[n]
+        return cache[n]
 
-    def _build(self, n: int) -> _Built:
+    def prepare(self, horizons: Iterable[int]) -> None:
+        """Build the solvers for ``horizons`` now, so no solve ever pays for a build."""
+        for n in horizons:
+            self._get(int(n))
+            if self.warm_duals:
+                self._get(int(n), warm=True)
+
+    def forget(self) -> None:
+        """Drop the multipliers kept for the next warm start (a new run begins)."""
+        self._duals = None
+
+    def _shifted_duals(self, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The previous solve's multipliers for horizon n: shifted one stage, resized."""
+        if self._duals is None:
+            return None
+        m, lam_g, lam_x = self._duals
+        k = len(self.kinds)
+        _, iu = carry_over_indices(np, m, n, 1)
+        ix, _ = carry_over_indices(np, m, n, 1)
+        dyn = lam_g[3 : 3 + 3 * m].reshape(m, 3)[iu].reshape(-1)
+        obs = lam_g[3 + 3 * m :].reshape(m, k)[iu].reshape(-1)
+        lx = lam_x[: 3 * (m + 1)].reshape(m + 1, 3)[ix].reshape(-1)
+        lu = lam_x[3 * (m + 1) :].reshape(m, 2)[iu].reshape(-1)
+        return np.concatenate([lam_g[:3], dyn, obs]), np.concatenate([lx, lu])
+
+    def _build(self, n: int, warm: bool = False) -> _Built:
         ops = casadi_ops()
         rb = self.robot
         n_obs = len(self.kinds)
@@ -124,10 +157,19 @@ class IpoptMPC:
         lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(rb.u_min, n)])
         ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(rb.u_max, n)])
         opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
+        if warm:
+            opts["ipopt"] |= {
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-6,
+                "warm_start_mult_bound_push": 1e-6,
+                "mu_init": 1e-6,
+            }
         if self.codegen:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
         try:
-            solver = ca.nlpsol(f"mpc_N{n}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts)
+            solver = ca.nlpsol(
+                f"mpc_N{n}{'_warm' if warm else ''}", "ipopt", {"x": w, "p": P, "f": cost, "g": g}, opts
+            )
         except RuntimeError as exc:
             reason = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
             raise ConfigError(
@@ -139,20 +181,29 @@ class IpoptMPC:
     def params(self, x0: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(x0, float), np.asarray(goal, float), self.obstacle_params])
 
-    def solve(self, x0: np.ndarray, goal: np.ndarray, guess: Plan) -> IpoptResult:
-        """Solve the problem of horizon ``guess.horizon`` from the initial guess ``guess``."""
+    def solve(self, x0: np.ndarray, goal: np.ndarray, guess: Plan, retry: bool = False) -> IpoptResult:
+        """Solve the problem of horizon ``guess.horizon`` from the initial guess ``guess``.
+
+        ``retry``: a stall or cold restart; with ``warm_duals`` it starts the multipliers
+        afresh (the previous ones belong to the guess that failed).
+        """
         n = guess.horizon
-        b = self._get(n)
+        duals = self._shifted_duals(n) if self.warm_duals and not retry else None
+        b = self._get(n, warm=duals is not None)
         w0 = np.concatenate([guess.X.reshape(-1), guess.U.reshape(-1)])
         p = self.params(x0, goal)
+        extra = {} if duals is None else {"lam_g0": duals[0], "lam_x0": duals[1]}
         t0 = time.perf_counter()
-        sol = b.solver(x0=w0, p=p, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg)
+        sol = b.solver(x0=w0, p=p, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg, **extra)
         wall = time.perf_counter() - t0
         stats = b.solver.stats()
         w = np.asarray(sol["x"]).reshape(-1)
         plan = Plan(w[: 3 * (n + 1)].reshape(n + 1, 3), w[3 * (n + 1) :].reshape(n, 2))
         viol = self.violation(w, p, b)
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(w))
+        if self.warm_duals:
+            lam = (np.asarray(sol["lam_g"]).reshape(-1), np.asarray(sol["lam_x"]).reshape(-1))
+            self._duals = (n, *lam) if ok and all(np.all(np.isfinite(v)) for v in lam) else None
         return IpoptResult(
             plan,
             ok,
