@@ -24,11 +24,11 @@ demo: $(STAMP)
 tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
-## The default test suite (slow tests excluded; < 2 min on 2 cores).
+## The default test suite (slow tests excluded; about 7.5 min on 2 cores).
 test: $(STAMP)
 	$(PY) -m pytest
 
-## Only the slow tests (real-time closed loops; a few minutes).
+## Only the slow tests (real-time closed loops and a wall-clock deploy; about 7 minutes).
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
