@@ -28,7 +28,7 @@ tune-paper: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
-## Only the slow tests (real-time closed loops and a wall-clock deploy; about 7 minutes).
+## Only the slow tests (real-time closed loops and a wall-clock deploy; about 6 minutes).
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
