@@ -60,6 +60,14 @@ class IpoptMPC:
     a faster evaluation per IPOPT iteration (``python -m vhmpc_jax.deploy.bench``).
     """
 
+    # IPOPT options of the solvers that start from the previous solve's multipliers.
+    WARM_OPTIONS = {
+        "warm_start_init_point": "yes",
+        "warm_start_bound_push": 1e-6,
+        "warm_start_mult_bound_push": 1e-6,
+        "mu_init": 1e-6,
+    }
+
     def __init__(
         self,
         robot: RobotConfig,
@@ -158,12 +166,7 @@ class IpoptMPC:
         ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(rb.u_max, n)])
         opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
         if warm:
-            opts["ipopt"] |= {
-                "warm_start_init_point": "yes",
-                "warm_start_bound_push": 1e-6,
-                "warm_start_mult_bound_push": 1e-6,
-                "mu_init": 1e-6,
-            }
+            opts["ipopt"] |= self.WARM_OPTIONS
         if self.codegen:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
         try:
