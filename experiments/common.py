@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +13,7 @@ from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.plots import plot_paths
 from vhmpc_jax.io.results import SavedRun, read_run, write_episode, write_json
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+from vhmpc_jax.parallel import process_map
 
 SCENARIOS = CONFIG_DIR / "scenarios"
 ROBOTS = CONFIG_DIR / "robot"
@@ -46,14 +45,7 @@ def run_jobs(
     jobs: Sequence[tuple[Scenario, RobotConfig, ControllerSpec, Path]], workers: int = 1
 ) -> list[SavedRun]:
     """Run closed loops (in ``workers`` processes when > 1), save each, read them back."""
-    jobs = [(s, r, c, str(o)) for s, r, c, o in jobs]
-    if workers > 1 and len(jobs) > 1:
-        # spawn, not fork: forking a process that has started JAX's threads can deadlock
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            outs = list(pool.map(_run_one, jobs))
-    else:
-        outs = [_run_one(j) for j in jobs]
+    outs = process_map(_run_one, [(s, r, c, str(o)) for s, r, c, o in jobs], workers)
     return [read_run(o) for o in outs]
 
 

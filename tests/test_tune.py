@@ -127,27 +127,15 @@ def test_same_seed_gives_identical_runs_and_a_new_seed_another(tmp_path):
     assert np.array_equal(a.history[:, 2], np.round(a.history[:, 2]))
 
 
+def _tune(out: Path, generations: int, *extra: str) -> list[str]:
+    """The tune command on the demo config with a population of 4."""
+    base = [sys.executable, "-m", "vhmpc_jax.tune", "--config", str(TUNE / "demo.toml"), "--out", str(out)]
+    return [*base, "--pop", "4", "--generations", str(generations), "--no-progress", *extra]
+
+
 def _tune_cmd(out: Path, *extra: str) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "vhmpc_jax.tune",
-        "--config",
-        str(TUNE / "demo.toml"),
-        "--out",
-        str(out),
-        "--pop",
-        "4",
-        "--generations",
-        "4",
-        "--solver",
-        "ipopt",
-        "--seed",
-        "7",
-        "--no-validate",
-        "--no-progress",
-        *extra,
-    ]
+    """The kill-and-resume run: 4 generations, IPOPT evaluator (no compilation), no validation."""
+    return _tune(out, 4, "--solver", "ipopt", "--seed", "7", "--no-validate", *extra)
 
 
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path):
@@ -199,25 +187,7 @@ def test_grid_front_dominates_or_equals_the_nsga_front(tmp_path):
 
 def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
     out = tmp_path / "e2e"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "vhmpc_jax.tune",
-            "--config",
-            str(TUNE / "demo.toml"),
-            "--out",
-            str(out),
-            "--pop",
-            "4",
-            "--generations",
-            "1",
-            "--no-progress",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    proc = subprocess.run(_tune(out, 1), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in (
         "evaluations.csv",

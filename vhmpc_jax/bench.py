@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         items = []
         for th, big in pop[: b + (-b) % n_dev] if b <= biggest else []:
             rule = robot.with_rule(th, int(big)).horizon_rule
-            items.append(one._replace(k=np.asarray(rule.k), large_per_size=np.asarray(rule.large_per_size)))
+            items.append(batched.with_rule(one, rule.k, rule.large_per_size))
         params = jax.tree.map(jnp.asarray, batched.stack(items))
         t0 = time.perf_counter()
         compiled = fn.lower(params).compile()

@@ -22,7 +22,6 @@ import signal
 import socket
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from urllib.parse import urlparse
 
 import numpy as np
@@ -80,19 +79,23 @@ class UdpLink:
         return seq
 
     def poll(self) -> list[P.Telemetry]:
-        out = []
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(2048)
-            except (BlockingIOError, ConnectionRefusedError):
-                break
-            msg = self.receive(data)
-            if msg is not None:
-                out.append(msg)
-        return out
+        return _drain(self.sock, self.receive)
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _drain(sock: socket.socket, receive: P.Receiver) -> list[P.Telemetry]:
+    """Every datagram waiting on a non-blocking socket that the receiver accepts."""
+    out = []
+    while True:
+        try:
+            data, _ = sock.recvfrom(2048)
+        except (BlockingIOError, ConnectionRefusedError):
+            return out
+        msg = receive(data)
+        if msg is not None:
+            out.append(msg)
 
 
 class PoseListener:
@@ -110,16 +113,7 @@ class PoseListener:
         self.receive = P.Receiver(key, P.decode_telemetry)
 
     def poll(self) -> list[P.Telemetry]:
-        out = []
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(2048)
-            except (BlockingIOError, ConnectionRefusedError):
-                break
-            msg = self.receive(data)
-            if msg is not None:
-                out.append(msg)
-        return out
+        return _drain(self.sock, self.receive)
 
     def close(self) -> None:
         self.sock.close()
@@ -255,8 +249,9 @@ def run(
             command(0.0, 0.0, P.Flag.HOLD)
             _log(log, row | {"v": 0.0, "omega": 0.0, "horizon": 0, "solve_ms": 0.0, "status": "stale_hold"})
             continue
+        dist = distances(scenario.obstacles, x[:2])  # once per cycle: the check and Algorithm 1
         if scenario.obstacles:
-            clearance = float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
+            clearance = float(dist.min()) - robot.robot_radius
             if clearance < -robot.collision_tolerance:
                 command(0.0, 0.0, P.Flag.ESTOP)
                 return finish(
@@ -273,7 +268,6 @@ def run(
                 return finish(Exit.GOAL, f"goal reached at t = {t:.1f} s (the robot did not report a stop)")
             continue
         goal_since = None
-        dist = distances(scenario.obstacles, x[:2])
         n = select_horizon(robot.horizon_rule, dist, prev_dist, sizes, robot.horizon_min, robot.horizon_max)
         guess = warm_start(prev_plan, x, n, 1)
         t_solve = time.perf_counter()
@@ -321,7 +315,3 @@ def settings_from(args) -> Settings:
         margin=args.margin,
         warm_duals=not args.cold_duals,
     )
-
-
-def log_dir(path: str | None) -> Path | None:
-    return Path(path) if path else None

@@ -335,6 +335,11 @@ def episode_params(
     )
 
 
+def with_rule(p: EpisodeParams, k: float, large_per_size: float) -> EpisodeParams:
+    """Episode inputs with Algorithm 1's k and largeHorizon (per unit of obstacle size) replaced."""
+    return p._replace(k=np.asarray(k, float), large_per_size=np.asarray(large_per_size, float))
+
+
 def stack(items: list[EpisodeParams]) -> EpisodeParams:
     """Stack episode inputs along a new leading batch axis."""
     return EpisodeParams(*(np.stack(f) for f in zip(*items, strict=True)))
@@ -441,10 +446,7 @@ def run_scenarios(
     st = static_for(robot, max(s.time_limit for s, _, _ in jobs), mode, solver)
     params = [episode_params(s, robot, n, cbf, capacity) for s, n, cbf in jobs]
     if rules is not None:
-        params = [
-            p._replace(k=np.asarray(k, float), large_per_size=np.asarray(big, float))
-            for p, (k, big) in zip(params, rules, strict=True)
-        ]
+        params = [with_rule(p, k, big) for p, (k, big) in zip(params, rules, strict=True)]
     trace = _runner(robot, st)(jax.tree.map(jnp.asarray, stack(params)))
     return [to_episode(trace, i, s, robot, n, cbf, mode) for i, (s, n, cbf) in enumerate(jobs)]
 

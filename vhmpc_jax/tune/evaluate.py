@@ -15,12 +15,10 @@ or the worst case of the per-episode scores.
 
 from __future__ import annotations
 
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
-
 import numpy as np
 
 from vhmpc_jax.config import RobotConfig, Scenario
+from vhmpc_jax.parallel import process_map
 from vhmpc_jax.problem import SolveStatus
 from vhmpc_jax.tune.config import TuneConfig
 
@@ -63,9 +61,10 @@ def aggregate(summaries: list[list[dict]], robot: RobotConfig, how: str) -> tupl
     F = np.zeros((len(summaries), 2))
     cols: dict[str, list] = {k: [] for k in METRICS}
     for i, eps in enumerate(summaries):
-        scores = np.array([episode_scores(s, robot)[:2] for s in eps])
+        per = [episode_scores(s, robot) for s in eps]
+        scores = np.array([p[:2] for p in per])
         F[i] = scores.mean(axis=0) if how == "mean" else scores.max(axis=0)
-        fails = [episode_scores(s, robot)[2] for s in eps]
+        fails = [p[2] for p in per]
         ttg = [s["time_to_goal_s"] for s in eps if s["time_to_goal_s"] is not None]
         cols["failed_episodes"].append(int(sum(fails)))
         cols["reached_goal"].append(int(sum(bool(s["reached_goal"]) for s in eps)))
@@ -106,10 +105,7 @@ class JaxEvaluator:
         params = []
         for x in Xp:
             r = rule(self.cfg.robot, x).horizon_rule
-            for p in self.base:
-                params.append(
-                    p._replace(k=np.asarray(r.k, float), large_per_size=np.asarray(r.large_per_size, float))
-                )
+            params += [self._batched.with_rule(p, r.k, r.large_per_size) for p in self.base]
         stacked = self._jax.tree.map(self._jnp.asarray, self._batched.stack(params))
         trace = self._jax.block_until_ready(self.runner(stacked))
         trace = self._jax.tree.map(np.asarray, trace)
@@ -135,14 +131,7 @@ def _ipopt_episode(job: tuple[Scenario, RobotConfig, str]) -> dict:
 def ipopt_summaries(cfg: TuneConfig, X: np.ndarray, workers: int | None = None) -> list[list[dict]]:
     """IPOPT reference closed loops of each individual on each scenario, over processes."""
     jobs = [(s, rule(cfg.robot, x), cfg.mode) for x in X for s in cfg.scenarios]
-    workers = workers or cfg.workers
-    if workers > 1 and len(jobs) > 1:
-        # spawn: forking a process that runs JAX's thread pools can deadlock
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            flat = list(pool.map(_ipopt_episode, jobs))
-    else:
-        flat = [_ipopt_episode(j) for j in jobs]
+    flat = process_map(_ipopt_episode, jobs, workers or cfg.workers)
     S = len(cfg.scenarios)
     return [flat[i * S : (i + 1) * S] for i in range(len(X))]
 

@@ -7,7 +7,6 @@ safeFun is below ``safe_threshold``, the one with the best (lowest) realTimeFun.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
@@ -253,7 +252,3 @@ def _report(cfg: TuneConfig, s: dict, rows: list[dict]) -> str:
             f"safeFun {v['max_rel_diff_safe_fun']:.3g}.",
         ]
     return "\n".join(lines) + "\n"
-
-
-def read_selected(path: Path) -> dict:
-    return json.loads(Path(path).read_text())

@@ -163,11 +163,6 @@ class Checkpoints:
         self.manager.close()
 
 
-def _json_state(state: dict) -> dict:
-    # PCG64's 128-bit integers survive JSON as Python ints; the dict is numpy's own form.
-    return {k: (_json_state(v) if isinstance(v, dict) else v) for k, v in state.items()}
-
-
 def _restore(alg, problem, st: State) -> None:
     from pymoo.core.evaluator import Evaluator
     from pymoo.core.population import Population
@@ -259,7 +254,8 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True) 
             st.pop_rank = np.asarray(alg.pop.get("rank"), float)
             st.pop_crowding = np.asarray(alg.pop.get("crowding"), float)
             st.hypervolume = np.append(st.hypervolume, hypervolume(st.pop_F, cfg.hv_reference))
-            st.rng_state = _json_state(alg.random_state.bit_generator.state)
+            # numpy's own dict; PCG64's 128-bit integers survive JSON as Python ints
+            st.rng_state = alg.random_state.bit_generator.state
             st.generation, st.eval_s = g, st.eval_s + dt
             ckpt.save(st)
             write_evaluations(st, out)
