@@ -15,7 +15,8 @@ def _cpu_devices() -> None:
 
     XLA runs a batched closed loop on one thread per device; the batched simulator shards
     its batch over all devices (:func:`vhmpc_jax.loop.batched.make_runner`), so on a CPU
-    this uses every core (measured on 2 cores: 1.6x the episodes/s of one device). It only
+    this uses every core (``VHMPC_CPU_DEVICES=1`` against the default in ``python -m
+    vhmpc_jax.bench`` measures the gain). It only
     takes effect if set before JAX starts; ``VHMPC_CPU_DEVICES=N`` overrides the count and
     an ``XLA_FLAGS`` that already sets it wins. Accelerator backends are unaffected.
     """

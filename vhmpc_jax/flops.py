@@ -10,7 +10,7 @@ closed loop. This walks the jaxpr instead:
 - ``scan``: its length times its body; ``while``: ``while_trips`` times its body (the
   caller says how many trips the loop it times made; nested whiles count once unless
   their trip count is given); ``cond``: its cheapest branch (the common case in this
-  project: the inertia bracket runs in well under 1 % of the solver's iterations).
+  project: the inertia bracket runs only in the solver's rare indefinite iterations).
 
 An estimate of the arithmetic the program asks for, not of what XLA executes after
 fusion; enough to say what fraction of the CPU's peak a benchmark reaches.

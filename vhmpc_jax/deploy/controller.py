@@ -128,7 +128,7 @@ class Settings:
     stop_wait: float = 2.0  # s (robot clock) to wait for the robot to stop at the goal
     time_limit: float | None = None  # s (robot clock); default the scenario's
     codegen: bool = False  # compile the NLP functions to C (CasADi JIT) before the first command
-    warm_duals: bool = True  # warm-start IPOPT's multipliers (same solutions, ~half the iterations)
+    warm_duals: bool = True  # warm-start IPOPT's multipliers (same solutions, fewer iterations)
     keepalive: float = 0.1  # s (wall): resend the last command this often between cycles
     # m added to the robot radius in the MPC's constraints (not in the collision check): a
     # margin for what the model does not see (latency, lost datagrams, pose noise)

@@ -79,8 +79,8 @@ class IpoptMPC:
         self.robot = robot
         self.codegen = codegen
         # Warm-start IPOPT's multipliers too (``warm_start_init_point``), from the previous
-        # solve's, shifted and resized like the plan: the same solutions (to ~1e-8 along
-        # the paper's loops) in about half the iterations. Used by the deploy controller;
+        # solve's, shifted and resized like the plan: the same solutions (to IPOPT's tolerance along
+        # the paper's loops) in fewer iterations (tested). Used by the deploy controller;
         # the reference loop, like the paper's code, starts the multipliers afresh.
         self.warm_duals = warm_duals
         self._duals: tuple[int, np.ndarray, np.ndarray] | None = None  # (n, lam_g, lam_x)

@@ -308,7 +308,7 @@ class Options(NamedTuple):
     inertia_coarse: int = 36  # shifts 1e-4·2^j tried at once to bracket −λ_min
     inertia_fine: int = 16  # then evenly inside the bracket: λ_min to 1/16 of it
     # Name of the vmap axis the solve runs under, if any: the bracketing of λ_min (needed in
-    # well under 1 % of iterations) then runs only when some problem of the batch needs it.
+    # in rare iterations) then runs only when some problem of the batch needs it.
     batch_axis: str | None = None
 
 
