@@ -1,9 +1,9 @@
 """Deploy: the protocol (Python and the firmware's C), the simulated robot and the controller.
 
 Everything runs on loopback UDP with real sockets and real subprocesses; every wait is
-bounded. The closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the
-wall clock: 60 s of the real-world scenario in about 6 s); latency is given in robot
-time, the watchdog in wall time, as on the robot.
+bounded. Most closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the
+wall clock: 60 s of the real-world scenario in about 6 s); latency, the watchdog and the
+controller's keepalive are in robot time on both sides.
 """
 
 from __future__ import annotations
@@ -171,8 +171,9 @@ def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
     assert sim_stats["final_command"] == [0.0, 0.0]
     if impair:
         assert sim_stats["lost_in"] > 0 and sim_stats["lost_out"] > 0
-    # never closer to an obstacle than its radius (the controller's own collision check
-    # would have stopped it with exit code 4)
+    # the robot's true pose, every physics tick, never entered the collision tolerance
+    # (the controller's own check sees only its cycles and would have exited with code 4)
+    assert sim_stats["min_clearance"] >= -0.005
     from mcap.reader import make_reader
 
     with open(tmp_path / "log" / "deploy.mcap", "rb") as fh:
@@ -222,8 +223,9 @@ def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):
         _stop(sim)
     s = json.loads(stats.read_text())
     assert s["watchdog_trips"] >= 1 and s["final_command"] == [0.0, 0.0]
-    # the last trip came after the kill, within the 300 ms watchdog plus one 2 ms physics tick
-    assert 0.0 <= s["last_watchdog_trip_monotonic"] - killed_at <= 0.3 + 0.05
+    # the last trip came after the kill, within the 300 ms (robot clock, 30 ms wall) watchdog
+    # plus a few 2 ms (wall) physics ticks
+    assert 0.0 <= s["last_watchdog_trip_monotonic"] - killed_at <= 0.3 / 10 + 0.02
 
 
 class FakeRobot:

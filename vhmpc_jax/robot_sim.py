@@ -9,8 +9,9 @@ watchdog zeroes the motors. Telemetry goes to whoever sent the last valid comman
 Impairments for tests and demos: ``--loss`` drops each datagram (both directions) with
 that probability, ``--latency-ms`` delays each, ``--pose-noise`` adds Gaussian noise (m,
 and rad for θ) to the reported pose. ``--time-scale K`` runs the robot's clock K times
-faster than the wall clock (latency and the simulated motion scale with it; the
-watchdog stays in wall-clock milliseconds, as on the robot). On SIGINT/SIGTERM, or after
+faster than the wall clock: latency, motion and the watchdog are all in robot time, so an
+accelerated run sees what the real robot would (a controller that stalls for 300 ms of
+robot time is stopped by the watchdog, whatever the scale). On SIGINT/SIGTERM, or after
 ``--duration`` wall seconds, it writes its counters as one JSON line (and to ``--stats``).
 """
 
@@ -31,6 +32,7 @@ import numpy as np
 from vhmpc_jax.config import ConfigError, load_robot, load_scenario
 from vhmpc_jax.deploy import protocol as P
 from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.obstacles import distances
 from vhmpc_jax.ops import NUMPY
 
 
@@ -89,6 +91,12 @@ class _Delayed:
     addr: tuple = field(compare=False)
 
 
+def _clearance(scenario, robot, x) -> float:
+    if not scenario.obstacles:
+        return float("inf")
+    return float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.robot_sim", description=__doc__.splitlines()[0])
     ap.add_argument("--port", type=int, required=True)
@@ -101,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--latency-ms", type=float, default=0.0, help="one-way delay, robot-clock ms")
     ap.add_argument("--pose-noise", type=float, default=0.0, help="std. dev. of the reported pose, m / rad")
     ap.add_argument("--rate-hz", type=float, default=50.0, help="physics and telemetry rate (robot clock)")
-    ap.add_argument("--watchdog-ms", type=float, default=300.0)
+    ap.add_argument("--watchdog-ms", type=float, default=300.0, help="robot-clock ms")
     ap.add_argument("--time-scale", type=float, default=1.0)
     ap.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     ap.add_argument("--seed", type=int, default=0)
@@ -124,13 +132,15 @@ def main(argv: list[str] | None = None) -> int:
         print("warning: --insecure: packets are signed with an all-zero key", file=sys.stderr)
 
     rng = np.random.default_rng(args.seed)
-    fw = Firmware(robot.v_min, robot.v_max, robot.omega_min, robot.omega_max, args.watchdog_ms / 1e3)
+    fw = Firmware(robot.v_min, robot.v_max, robot.omega_min, robot.omega_max, args.watchdog_ms / 1e3 / args.time_scale)
     receive = P.Receiver(key, P.decode_command)
     seq = P.Sequence()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((args.host, args.port))
     sock.setblocking(False)
     x = np.asarray(scenario.start, float)
+    # the true clearance (the robot's own pose, every physics tick): what a bumper would feel
+    min_clearance = _clearance(scenario, robot, x)
     scale = args.time_scale
     delay_wall = args.latency_ms / 1e3 / scale
     dt_wall = 1.0 / args.rate_hz / scale
@@ -177,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         if now >= next_tick:
             x = rk4_step(NUMPY, x, np.array([fw.v, fw.omega]), dt_wall * scale)
             next_tick += dt_wall
+            min_clearance = min(min_clearance, _clearance(scenario, robot, x))
             if peer is not None:
                 noise = rng.normal(0.0, args.pose_noise, 3) if args.pose_noise > 0 else np.zeros(3)
                 robot_us = int((now - t0) * scale * 1e6)
@@ -209,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         "estops": fw.estops,
         "clamped": fw.clamped,
         "final_pose": [float(v) for v in x],
+        "min_clearance": min_clearance if np.isfinite(min_clearance) else None,  # m
         "final_command": [fw.v, fw.omega],
         "status": fw.status,
     }

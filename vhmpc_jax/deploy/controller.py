@@ -129,7 +129,7 @@ class Settings:
     time_limit: float | None = None  # s (robot clock); default the scenario's
     codegen: bool = False  # compile the NLP functions to C (CasADi JIT) before the first command
     warm_duals: bool = True  # warm-start IPOPT's multipliers (same solutions, fewer iterations)
-    keepalive: float = 0.1  # s (wall): resend the last command this often between cycles
+    keepalive: float = 0.1  # s (robot clock): resend the last command this often between cycles
     # m added to the robot radius in the MPC's constraints (not in the collision check): a
     # margin for what the model does not see (latency, lost datagrams, pose noise)
     margin: float = 0.02
@@ -158,6 +158,7 @@ def run(
     sizes = [ob.size for ob in scenario.obstacles]
     T = robot.period
     wall = T / settings.time_scale  # the cycle, wall seconds
+    keepalive = settings.keepalive / settings.time_scale  # wall seconds
     limit = settings.time_limit or scenario.time_limit
     counters = {"cycles": 0, "overruns": 0, "stale_holds": 0, "fallbacks": 0, "solves": 0}
     stop = {"signal": None}
@@ -195,12 +196,12 @@ def run(
 
     while True:
         deadline = start + k * wall
-        # Between cycles, repeat the last command every keepalive seconds (wall clock), so
+        # Between cycles, repeat the last command every keepalive seconds (robot clock), so
         # a period longer than the robot's watchdog (the paper's 0.5 s against 300 ms)
         # does not stop the robot, and a lost datagram costs less than a period.
         while (left := deadline - time.monotonic()) > 0:
-            time.sleep(min(left, settings.keepalive))
-            if last_cmd is not None and deadline - time.monotonic() > 0.2 * settings.keepalive:
+            time.sleep(min(left, keepalive))
+            if last_cmd is not None and deadline - time.monotonic() > 0.2 * keepalive:
                 link.send(*last_cmd)
         k += 1
         now = time.monotonic()
