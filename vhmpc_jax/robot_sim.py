@@ -132,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         print("warning: --insecure: packets are signed with an all-zero key", file=sys.stderr)
 
     rng = np.random.default_rng(args.seed)
-    fw = Firmware(robot.v_min, robot.v_max, robot.omega_min, robot.omega_max, args.watchdog_ms / 1e3 / args.time_scale)
+    watchdog_wall = args.watchdog_ms / 1e3 / args.time_scale
+    fw = Firmware(robot.v_min, robot.v_max, robot.omega_min, robot.omega_max, watchdog_wall)
     receive = P.Receiver(key, P.decode_command)
     seq = P.Sequence()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
