@@ -68,6 +68,18 @@ class Trace(NamedTuple):
     reached_goal: jax.Array  # () bool
     collided: jax.Array  # () bool
     timed_out: jax.Array  # () bool
+    nu: jax.Array  # (S,) the horizon before rounding (a horizon policy's output; = horizon for the rules)
+    residual: jax.Array  # (S,) each solve's jaxmpc.Solution.residual (0 unless differentiable)
+
+
+class HorizonInputs(NamedTuple):
+    """What a horizon policy sees at one control step, one entry per obstacle slot (C,)."""
+
+    dist: jax.Array  # distance of the robot centre to the obstacle's boundary, m
+    prev_dist: jax.Array  # the same at the previous step (−inf at the first)
+    sizes: jax.Array  # size(obs), m
+    heading: jax.Array  # cos of the angle between the heading and the way to the obstacle
+    valid: jax.Array  # bool: a real obstacle, not padding
 
 
 class Static(NamedTuple):
@@ -112,6 +124,14 @@ def _distances(p: EpisodeParams, x):
     return jnp.where(p.valid, d, jnp.inf)
 
 
+def _headings(p: EpisodeParams, x):
+    """cos of the angle between the heading and −∇sd (the way to each obstacle's boundary)."""
+    grad = jax.vmap(jax.grad(lambda xy, c, q: signed_distance(OPS, c, q, xy[0], xy[1])), (None, 0, 0))
+    g = grad(x[:2], p.codes, p.params)
+    g = g / jnp.maximum(jnp.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+    return -(g[:, 0] * jnp.cos(x[2]) + g[:, 1] * jnp.sin(x[2]))
+
+
 def static_for(
     robot: RobotConfig, time_limit: float, mode: str, solver: jaxmpc.Options | None = None
 ) -> Static:
@@ -153,8 +173,13 @@ def _hold(x, u, duration, T: float, substeps: int):
     return jax.lax.fori_loop(0, substeps, body, x)
 
 
-def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
-    """Run one closed-loop episode (fixed or real-time plant mode); pure, jit- and vmap-able."""
+def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None) -> Trace:
+    """Run one closed-loop episode (fixed or real-time plant mode); pure, jit- and vmap-able.
+
+    ``policy(theta, HorizonInputs) -> ν`` (static callable; ``theta`` traced) replaces
+    Algorithm 1 and the fixed horizon: ν is clipped to [N_min, N_max]; the solver gets ν
+    itself under a relaxed horizon (``st.solver.temperature`` > 0) and round(ν) otherwise.
+    """
     w = weights(robot, p.gamma)
     obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
     N, C = st.n_max, p.codes.shape[0]
@@ -195,6 +220,12 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
             last=st.last_rule,
         )
         n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
+        nu = n.astype(dtype)
+        if policy is not None:
+            inputs = HorizonInputs(dist, c.prev_dist, sizes, _headings(p, c.x), p.valid)
+            nu = jnp.clip(policy(theta, inputs), st.n_min, st.n_max)
+            n = jnp.round(nu).astype(jnp.int32)
+        n_solver = nu if st.solver.temperature > 0.0 else n
         # Single shooting needs only the controls (and the multipliers) of the previous plan.
         # The warm start is shifted by one period in the fixed mode, not in the real-time
         # mode (the plant moved by a fraction of a period), as in the reference.
@@ -207,13 +238,13 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         grown = jnp.arange(N)[:, None] >= jnp.maximum(c.n_prev, 1)
         Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
-        sol = jaxmpc.solve(w, obs, c.x, p.goal, n, Ug, lam_g, st.solver, warm=c.has_prev)
+        sol = jaxmpc.solve(w, obs, c.x, p.goal, n_solver, Ug, lam_g, st.solver, warm=c.has_prev)
         U_use = jnp.where(sol.ok, sol.U, Ug)
         lam_use = jnp.where(sol.ok, sol.lam, lam_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
         u = jnp.clip(U_use[0], w.u_min, w.u_max)
         if st.realtime:
-            tau = st.tau_a + st.tau_b * n.astype(dtype)
+            tau = st.tau_a + st.tau_b * nu
             x_next = _hold(c.x, c.u_applied, tau, T, st.substeps)
             t_next = t + tau
         else:
@@ -245,6 +276,8 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
             status,
             solve_now,
             jnp.where(solve_now, sol.violation, 0.0),
+            jnp.where(solve_now, nu, 0.0),
+            jnp.where(solve_now, sol.residual, 0.0),
         )
         return new, rec
 
@@ -280,7 +313,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
     else:
         final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
-    ts, xs, us, ns, status, active, viol = recs
+    ts, xs, us, ns, status, active, viol, nus, res = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
         ts,
@@ -296,6 +329,8 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams) -> Trace:
         final.reached,
         final.collided,
         ~final.reached & ~final.collided,
+        nus,
+        res,
     )
 
 
@@ -348,9 +383,14 @@ def stack(items: list[EpisodeParams]) -> EpisodeParams:
 BATCH_AXIS = "batch"
 
 
-def batched_episodes(robot: RobotConfig, st: Static):
-    """``episode`` vmapped over a leading batch axis (named, so the solver can branch on the batch)."""
+def batched_episodes(robot: RobotConfig, st: Static, policy=None):
+    """``episode`` vmapped over a leading batch axis (named, so the solver can branch on the batch).
+
+    With a horizon ``policy`` the function takes ``(params, theta)``, theta shared by the batch.
+    """
     st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
+    if policy is not None:
+        return jax.vmap(lambda p, th: episode(robot, st, p, policy, th), (0, None), axis_name=BATCH_AXIS)
     return jax.vmap(lambda p: episode(robot, st, p), axis_name=BATCH_AXIS)
 
 

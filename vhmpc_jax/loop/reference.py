@@ -129,13 +129,15 @@ def run_episode(
     spec: ControllerSpec,
     solver: IpoptMPC | None = None,
     clock: TimingModel | None = None,
+    horizon_fn=None,
 ) -> Episode:
     """Run one closed loop with the IPOPT controller and return the recorded episode.
 
     ``solver`` may be passed to reuse built solvers across runs on the same obstacle kinds.
     ``clock``: in the real-time mode, take each step's duration from this timing model's
     τ(N) instead of the measured wall time (what the JAX real-time loop does), so the run
-    is deterministic and comparable with it.
+    is deterministic and comparable with it. ``horizon_fn(x) -> int``, called once per
+    control step in order, replaces Algorithm 1 (e.g. a learned horizon policy).
     """
     check_compatible(scenario, robot)
     if spec.horizon is not None and not robot.horizon_min <= spec.horizon <= robot.horizon_max:
@@ -147,7 +149,10 @@ def run_episode(
         solver = IpoptMPC(robot, scenario.obstacles, cbf=spec.cbf)
     else:
         solver.set_obstacles(scenario.obstacles)
-    solver.prepare(reachable_horizons(robot, scenario, spec))
+    if horizon_fn is None:
+        solver.prepare(reachable_horizons(robot, scenario, spec))
+    else:
+        solver.prepare(list(range(robot.horizon_min, robot.horizon_max + 1)))
     builds_before = solver.builds
 
     goal = np.asarray(scenario.goal, dtype=float)
@@ -170,7 +175,9 @@ def run_episode(
             break
         t_step = time.perf_counter()
         dist = distances(scenario.obstacles, x[:2])
-        if spec.horizon is None:
+        if horizon_fn is not None:
+            n = int(horizon_fn(x))
+        elif spec.horizon is None:
             n = select_horizon(
                 robot.horizon_rule, dist, prev_dist, sizes, robot.horizon_min, robot.horizon_max
             )

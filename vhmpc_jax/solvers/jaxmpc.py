@@ -6,6 +6,11 @@ N      : N_max, the static padded horizon; n (traced) is the horizon in use, n �
 x_k    : state (3,), k = 0..N;  u_k : control (2,), k = 0..N−1;  u = vec(U) (2N,)
 m_k    : stage mask, k < n; stages k ≥ n carry no cost and no constraint
 t_k    : terminal mask, k == n (the terminal cost sits on x_n)
+τ      : the relaxed horizon's temperature (Options.temperature; 0, the default, is the
+         paper's integer horizon). For τ > 0 the horizon ν is a real number and
+         m_k = σ((ν − k − ½)/τ), t_k = m_{k−1} − m_k (m_{−1} = 1, m_N = 0); stage k's
+         constraint rows are m_k·c + (1 − m_k)·ρ (ρ = Options.relax). As τ → 0 these
+         tend to the hard masks of n = round(ν).
 C      : obstacle capacity (static); ``valid`` (C,) masks the padding slots
 c_jk   : obstacle_constraint of :mod:`vhmpc_jax.problem` at stage k for obstacle j, a
          function of (x_k, u_k) since x_{k+1} = RK4(x_k, u_k); feasible when ≥ 0
@@ -75,6 +80,9 @@ class Solution(NamedTuple):
     cost: jax.Array  # () the MPC objective (without penalty terms)
     violation: jax.Array  # () largest constraint violation over active stages, m
     ok: jax.Array  # () bool: a finite solution (the violation is reported, not judged, here)
+    # max |Δu| of a Newton step at the solution (Options.differentiable only, else 0): the
+    # derivatives are those of a solution only where it is small; above diff_tol they are 0
+    residual: jax.Array | float = 0.0
 
 
 def step(w: Weights, x, u):
@@ -102,24 +110,55 @@ def stage_constraints(w: Weights, obs: Obstacles, x, u):
     return jax.vmap(one)(obs.codes, obs.params)
 
 
-def masks(n, n_max: int):
-    k = jnp.arange(n_max)
-    return (k < n), (jnp.arange(n_max + 1) == n)
+def masks(n, n_max: int, temperature: float = 0.0):
+    """Stage mask m (N,) and terminal mask t (N+1,): booleans (τ = 0) or weights (τ > 0)."""
+    if temperature == 0.0:
+        k = jnp.arange(n_max)
+        return (k < n), (jnp.arange(n_max + 1) == n)
+    m = jax.nn.sigmoid((n - jnp.arange(n_max) - 0.5) / temperature)
+    t = jnp.concatenate([jnp.ones(1, m.dtype), m]) - jnp.concatenate([m, jnp.zeros(1, m.dtype)])
+    return m, t
 
 
-def objective(w: Weights, X, U, goal, n):
+def activity(m, valid):
+    """Which constraint slots (N, C) are in the problem: active stages' valid slots (hard
+    masks) or every valid slot (relaxed masks, which relax the constraint instead)."""
+    if m.dtype == jnp.bool_:
+        return m[:, None] & valid[None, :]
+    return jnp.broadcast_to(valid[None, :], (m.shape[0], valid.shape[0]))
+
+
+def objective(w: Weights, X, U, goal, n, temperature: float = 0.0):
     """The MPC cost of :mod:`vhmpc_jax.problem` over the first n stages, terminal on x_n."""
-    m, t = masks(n, U.shape[0])
+    m, t = masks(n, U.shape[0], temperature)
     stage = jax.vmap(lambda x, u: problem.stage_cost(OPS, x, u, goal, w.q, w.r))(X[:-1], U)
     term = jax.vmap(lambda x: problem.terminal_cost(OPS, x, goal, w.p))(X)
-    return jnp.sum(jnp.where(m, stage, 0.0)) + jnp.sum(jnp.where(t, term, 0.0))
+    return jnp.sum(_weigh(m, stage)) + jnp.sum(_weigh(t, term))
 
 
-def constraint_values(w: Weights, obs: Obstacles, X, U, n):
+def _weigh(mask, v):
+    """v under a mask: selected (boolean masks, so padded stages' values never leak) or
+    weighted (relaxed masks)."""
+    return jnp.where(mask, v, 0.0) if mask.dtype == jnp.bool_ else mask * v
+
+
+def constraint_values(w: Weights, obs: Obstacles, X, U, n, temperature: float = 0.0, relax: float = 1.0):
     """Constraint values (N, C) and their activity mask (stage < n and slot valid)."""
     c = jax.vmap(lambda x, u: stage_constraints(w, obs, x, u))(X[:-1], U)
-    m, _ = masks(n, U.shape[0])
-    return c, m[:, None] & obs.valid[None, :]
+    m, _ = masks(n, U.shape[0], temperature)
+    return _relaxed(c, m, relax), activity(m, obs.valid)
+
+
+def _relaxed(c, m, relax):
+    """Stage k's constraint rows m_k·c + (1 − m_k)·ρ: the constraint at m_k = 1, the hard
+    path's inactive row (the constant 1 at ρ = 1, no Jacobian) at m_k = 0. The feasible
+    set is c ≥ −ρ(1 − m_k)/m_k. (An additive relaxation with that offset would describe
+    the same set, but its rows keep their Jacobian and values of order ρ/m_k, which
+    steer the interior-point path and swamp the merit's precision: the iterates would
+    not tend to the hard problem's as τ → 0.)"""
+    if m.dtype == jnp.bool_:
+        return c
+    return m[:, None] * c + (relax * (1.0 - m))[:, None]
 
 
 class StageModel(NamedTuple):
@@ -136,7 +175,9 @@ class StageModel(NamedTuple):
     HN: jax.Array  # (3, 3) its Hessian
 
 
-def stage_model(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> StageModel:
+def stage_model(
+    w: Weights, obs: Obstacles, x0, goal, n, U, z, temperature: float = 0.0, relax: float = 1.0
+) -> StageModel:
     """First and second derivatives of the single-shooting problem, stage by stage.
 
     The multipliers z (N, C) enter the Lagrangian f − zᵀc. Differentiating through the
@@ -151,8 +192,8 @@ def stage_model(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> StageModel:
     :func:`solve` uses the stage blocks directly.
     """
     N = U.shape[0]
-    m, t = masks(n, N)
-    act = m[:, None] & obs.valid[None, :]
+    m, t = masks(n, N, temperature)
+    act = activity(m, obs.valid)
     zm = jnp.where(act, z, 0.0)
     X = rollout(w, x0, U)
     Y = jnp.concatenate([X[:-1], U], axis=1)  # (N, 5)
@@ -165,9 +206,11 @@ def stage_model(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> StageModel:
     def terminal(x):
         return problem.terminal_cost(OPS, x, goal, w.p)
 
-    c = jax.vmap(lambda y: parts(y)[1])(Y)  # (N, C)
+    c = _relaxed(jax.vmap(lambda y: parts(y)[1])(Y), m, relax)  # (N, C)
     Fy, Cy, Ly = jax.vmap(jax.jacfwd(parts))(Y)  # (N,3,5), (N,C,5), (N,5)
-    Cy = jnp.where(act[:, :, None], Cy, 0.0)
+    # the rows' scale m_k under relaxed masks (see _relaxed), 1 under hard ones
+    cm = jnp.ones(N, dt) if m.dtype == jnp.bool_ else m
+    Cy = jnp.where(act[:, :, None], cm[:, None, None] * Cy, 0.0)
     phi_x = jax.vmap(jax.grad(terminal))(X)  # (N+1, 3)
     phi_xx = jax.hessian(terminal)(X[-1])  # constant: the terminal cost is quadratic
     tk = t.astype(dt)
@@ -181,15 +224,15 @@ def stage_model(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> StageModel:
 
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
 
-    def stage_lagrangian(y, mk, zk, pk):
+    def stage_lagrangian(y, mk, ck_scale, zk, pk):
         f1, ck, lk = parts(y)
-        return mk * lk - jnp.dot(zk, ck) + jnp.dot(pk, f1)
+        return mk * lk - ck_scale * jnp.dot(zk, ck) + jnp.dot(pk, f1)
 
     # forward-over-forward: for these 5-input functions ~25 % cheaper than jax.hessian
-    H = jax.vmap(jax.jacfwd(jax.jacfwd(stage_lagrangian)))(Y, m.astype(dt), zm, p_next)  # (N, 5, 5)
+    H = jax.vmap(jax.jacfwd(jax.jacfwd(stage_lagrangian)))(Y, m.astype(dt), cm, zm, p_next)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
     return StageModel(
-        f=objective(w, X, U, goal, n),
+        f=objective(w, X, U, goal, n, temperature),
         c=jnp.where(act, c, 1.0),
         Cy=Cy,
         A=A,
@@ -229,9 +272,11 @@ def condense(sm: StageModel) -> Derivatives:
     return Derivatives(sm.c.reshape(-1), J, sm.f, grad_f, hess)
 
 
-def derivatives(w: Weights, obs: Obstacles, x0, goal, n, U, z) -> Derivatives:
+def derivatives(
+    w: Weights, obs: Obstacles, x0, goal, n, U, z, temperature: float = 0.0, relax: float = 1.0
+) -> Derivatives:
     """Condensed derivatives of the problem at U (see :func:`stage_model`)."""
-    return condense(stage_model(w, obs, x0, goal, n, U, z))
+    return condense(stage_model(w, obs, x0, goal, n, U, z, temperature, relax))
 
 
 def _inv2(M):
@@ -310,6 +355,16 @@ class Options(NamedTuple):
     # Name of the vmap axis the solve runs under, if any: the bracketing of λ_min (needed in
     # in rare iterations) then runs only when some problem of the batch needs it.
     batch_axis: str | None = None
+    # The relaxed horizon (see the notation above): 0 is the paper's integer horizon.
+    temperature: float = 0.0
+    relax: float = 1.0  # ρ, m: a stage with mask ½ has its constraints relaxed by ρ
+    # True: derivatives of the solution with respect to the problem's data (x0, goal, the
+    # horizon, weights, obstacles) by one-step differentiation: the iterations run without
+    # gradients, then one Newton step at the solution is differentiated. At a solution
+    # the Newton map's derivative in (u, s, z) vanishes, so this is the implicit-function
+    # derivative of the barrier problem at the final μ; the values are unchanged.
+    differentiable: bool = False
+    diff_tol: float = 1e-3  # max |Δu| at the solution below which its derivatives are kept
 
 
 def solve(
@@ -326,37 +381,67 @@ def solve(
     """
     opt = opt or Options()
     N = U0.shape[0]
-    nu_ = 2 * N
-    lo = jnp.tile(w.u_min, N)
-    hi = jnp.tile(w.u_max, N)
-    m, _ = masks(n, N)
-    act = (m[:, None] & obs.valid[None, :]).reshape(-1)
+    if opt.differentiable:
+        # the iterations see constants only: no tangents through the loop
+        nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0))
+        u, s, z, mu = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm)
+        du = _Problem(w, obs, x0, goal, n, opt, N).newton(u, s, z, mu, plain=True)[2]
+        # over the stages in use: a padded stage's control has no cost, a near-singular
+        # block (only the bounds' barrier) and no effect on the plan's first control
+        m, _ = masks(jax.lax.stop_gradient(n), N, opt.temperature)
+        residual = jnp.max(m[:, None] * jnp.abs(jax.lax.stop_gradient(du)).reshape(N, 2))
+        # the value of u, the derivative of the step (none where the iterations stalled)
+        u = u + jnp.where(residual < opt.diff_tol, du - jax.lax.stop_gradient(du), 0.0)
+    else:
+        u, s, z, mu = _iterate(_Problem(w, obs, x0, goal, n, opt, N), U0, z0, warm)
+        residual = jnp.zeros((), u.dtype)
+    U = u.reshape(N, 2)
+    X = rollout(w, x0, U)
+    c, actm = constraint_values(w, obs, X, U, n, opt.temperature, opt.relax)
+    violation = jnp.max(jnp.where(actm, jnp.maximum(-c, 0.0), 0.0), initial=0.0)
+    cost = objective(w, X, U, goal, n, opt.temperature)
+    lam = jnp.where(actm, z[: N * c.shape[1]].reshape(N, -1), 0.0)
+    ok = jnp.all(jnp.isfinite(U)) & jnp.isfinite(cost)
+    return Solution(X, U, lam, cost, violation, ok, residual)
 
-    def f(u):
-        U = u.reshape(N, 2)
-        return objective(w, rollout(w, x0, U), U, goal, n)
 
-    def g(u):
-        U = u.reshape(N, 2)
-        c, _ = constraint_values(w, obs, rollout(w, x0, U), U, n)
-        c = jnp.where(act, c.reshape(-1), 1.0)  # inactive rows: constant, always satisfied
-        return jnp.concatenate([c, u - lo, hi - u])
+class _Problem:
+    """One problem's functions for :func:`solve`: objective, inequalities, merit, Newton step."""
 
-    u = jnp.clip(U0.reshape(-1), lo, hi)
-    g0 = g(u)
-    s = jnp.maximum(g0, opt.slack0)
-    zc = jnp.where(act, z0.reshape(-1), 0.0)
-    z = jnp.concatenate([zc, jnp.zeros(2 * nu_)])
-    mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
-    z = jnp.maximum(z, mu / s)
-    d_rows = N * obs.codes.shape[0]
-    eye = jnp.eye(nu_, dtype=u.dtype)
+    def __init__(self, w: Weights, obs: Obstacles, x0, goal, n, opt: Options, N: int):
+        self.w, self.obs, self.x0, self.goal, self.n, self.opt, self.N = w, obs, x0, goal, n, opt, N
+        self.lo = jnp.tile(w.u_min, N)
+        self.hi = jnp.tile(w.u_max, N)
+        m, _ = masks(n, N, opt.temperature)
+        self.act = activity(m, obs.valid).reshape(-1)
+        self.d_rows = N * obs.codes.shape[0]
 
-    def merit(u, s, mu):
-        return f(u) - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(g(u) - s))
+    def f(self, u):
+        U = u.reshape(self.N, 2)
+        return objective(self.w, rollout(self.w, self.x0, U), U, self.goal, self.n, self.opt.temperature)
 
-    def dense_step(u, s, z, mu):
-        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), z[:d_rows].reshape(N, -1))
+    def g(self, u):
+        U = u.reshape(self.N, 2)
+        X = rollout(self.w, self.x0, U)
+        c, _ = constraint_values(self.w, self.obs, X, U, self.n, self.opt.temperature, self.opt.relax)
+        c = jnp.where(self.act, c.reshape(-1), 1.0)  # inactive rows: constant, always satisfied
+        return jnp.concatenate([c, u - self.lo, self.hi - u])
+
+    def merit(self, u, s, mu):
+        return self.f(u) - mu * jnp.sum(jnp.log(s)) + self.opt.nu * jnp.sum(jnp.abs(self.g(u) - s))
+
+    def newton(self, u, s, z, mu, plain=False):
+        """(f, g, Δu, Δs) at (u, s, z, μ); ``plain``: no inertia correction (a solution's
+        system is positive definite), for the differentiated step."""
+        step = self._riccati_step if self.opt.linear_solver == "riccati" else self._dense_step
+        return step(u, s, z, mu, plain)
+
+    def _dense_step(self, u, s, z, mu, plain):
+        w, obs, x0, goal, n, opt, N = self.w, self.obs, self.x0, self.goal, self.n, self.opt, self.N
+        lo, hi, d_rows = self.lo, self.hi, self.d_rows
+        eye = jnp.eye(2 * N, dtype=u.dtype)
+        zs = z[:d_rows].reshape(N, -1)
+        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
         gu = jnp.concatenate([d.c, u - lo, hi - u])
         J = jnp.concatenate([d.J, eye, -eye])
         W = d.hess_l  # the bound rows are linear: no Hessian term from their duals
@@ -367,15 +452,21 @@ def solve(
         # a positive definite one only by a small floor, keeping Newton's convergence.
         # The shift is a safeguard, not part of the solution map: no gradient through it
         # (eigvalsh's derivative is undefined at the repeated eigenvalues of padded stages).
-        lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
-        shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
+        if plain:
+            shift = opt.reg
+        else:
+            lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
+            shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
         K = K + shift * eye
         rhs = -d.grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
         return d.f, gu, du, J @ du + (gu - s)
 
-    def riccati_step(u, s, z, mu):
-        sm = stage_model(w, obs, x0, goal, n, u.reshape(N, 2), z[:d_rows].reshape(N, -1))
+    def _riccati_step(self, u, s, z, mu, plain):
+        w, obs, x0, goal, n, opt, N = self.w, self.obs, self.x0, self.goal, self.n, self.opt, self.N
+        lo, hi, d_rows, nu_ = self.lo, self.hi, self.d_rows, 2 * N
+        zs = z[:d_rows].reshape(N, -1)
+        sm = stage_model(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
         gu = jnp.concatenate([sm.c.reshape(-1), u - lo, hi - u])
         sig = z / s
         r = mu / s - sig * (gu - s)
@@ -391,6 +482,8 @@ def solve(
         # definite, reg when only K is, else reg_indefinite − λ_min with λ_min bracketed
         # on a geometric grid of shifts and refined evenly inside the bracket (all the
         # trial recursions run at once). No gradient through the shift.
+        if plain:
+            return self._lq_step(sm, gu, s, Q, q, opt.reg)
         Qs, qs, HN, gN = (jax.lax.stop_gradient(a) for a in (Q, q, sm.HN, sm.gN))
         As, Bs = jax.lax.stop_gradient(sm.A), jax.lax.stop_gradient(sm.B)
 
@@ -422,17 +515,33 @@ def solve(
             anyone = jax.lax.pmax((~pd0).astype(jnp.int32), opt.batch_axis) > 0
             minus_lmin = jax.lax.cond(anyone, bracket, lambda: jnp.zeros((), u.dtype))
         shift = jnp.where(pd_reg, 0.0, jnp.where(pd0, opt.reg, opt.reg_indefinite + minus_lmin))
+        return self._lq_step(sm, gu, s, Q, q, shift)
+
+    def _lq_step(self, sm: StageModel, gu, s, Q, q, shift):
         K, k, _ = riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, shift)
         dX, dU = lq_forward(K, k, sm.A, sm.B)
         du = dU.reshape(-1)
         dc = jnp.einsum("kcy,ky->kc", sm.Cy, jnp.concatenate([dX, dU], axis=1)).reshape(-1)
         return sm.f, gu, du, jnp.concatenate([dc, du, -du]) + (gu - s)
 
-    newton = riccati_step if opt.linear_solver == "riccati" else dense_step
+
+def _iterate(pb: _Problem, U0, z0, warm):
+    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)."""
+    opt, N = pb.opt, pb.N
+    lo, hi, act = pb.lo, pb.hi, pb.act
+    nu_ = 2 * N
+    merit = pb.merit
+    u = jnp.clip(U0.reshape(-1), lo, hi)
+    g0 = pb.g(u)
+    s = jnp.maximum(g0, opt.slack0)
+    zc = jnp.where(act, z0.reshape(-1), 0.0)
+    z = jnp.concatenate([zc, jnp.zeros(2 * nu_)])
+    mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
+    z = jnp.maximum(z, mu / s)
 
     def body(i, carry):
         u, s, z, mu = carry
-        f0, gu, du, ds = newton(u, s, z, mu)
+        f0, gu, du, ds = pb.newton(u, s, z, mu)
         sig = z / s
         dz = mu / s - z - sig * ds
         # fraction to the boundary for s and z
@@ -459,12 +568,4 @@ def solve(
         mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
         return u, s, z, mu
 
-    u, s, z, mu = jax.lax.fori_loop(0, opt.iters, body, (u, s, z, mu))
-    U = u.reshape(N, 2)
-    X = rollout(w, x0, U)
-    c, actm = constraint_values(w, obs, X, U, n)
-    violation = jnp.max(jnp.where(actm, jnp.maximum(-c, 0.0), 0.0), initial=0.0)
-    cost = objective(w, X, U, goal, n)
-    lam = jnp.where(actm, z[: N * c.shape[1]].reshape(N, -1), 0.0)
-    ok = jnp.all(jnp.isfinite(U)) & jnp.isfinite(cost)
-    return Solution(X, U, lam, cost, violation, ok)
+    return jax.lax.fori_loop(0, opt.iters, body, (u, s, z, mu))
