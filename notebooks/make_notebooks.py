@@ -117,6 +117,68 @@ from IPython.display import Image, display
 display(Image(filename=str(out / "pareto.png")))""",
         ),
     ],
+    "04_policy.ipynb": [
+        (
+            "md",
+            "# Gradient-trained horizon policies\n\nAlgorithm 1 made differentiable: relaxed stage masks "
+            "(a temperature τ), one-step derivatives of every solve, and a small MLP that outputs the horizon, "
+            "trained with optax through the closed loop (docs/policy.md). `python -m vhmpc_jax.policy train|eval` "
+            "is the full experiment, with the comparison against the rule's NSGA-II front and IPOPT re-runs.",
+        ),
+        ("code", SMALL),
+        (
+            "code",
+            """import numpy as np, matplotlib.pyplot as plt
+from vhmpc_jax.solvers import jaxmpc
+
+# The relaxed stage masks of a horizon ν = 7.3 at three temperatures; τ → 0 gives round(ν) = 7 stages.
+fig, ax = plt.subplots(figsize=(5, 3))
+for tau in (1.0, 0.3, 0.05):
+    m, _ = jaxmpc.masks(7.3, 20, tau)
+    ax.plot(np.arange(20), np.asarray(m), "o-", ms=3, label=f"τ = {tau}")
+ax.set_xlabel("stage k"); ax.set_ylabel("mask m_k"); ax.legend(); plt.show()""",
+        ),
+        (
+            "code",
+            """import dataclasses, shutil
+from pathlib import Path
+from vhmpc_jax.config import CONFIG_DIR
+from vhmpc_jax.policy.train import Simulator, load_policy, load_policy_config, params_of, train
+
+cfg = load_policy_config(CONFIG_DIR / "policy" / "demo.toml")
+if SMALL:  # two short episodes, two steps: what the test suite can afford
+    short = lambda ss: tuple(dataclasses.replace(s, time_limit=5.0) for s in ss[:2])
+    cfg = dataclasses.replace(cfg, train=short(cfg.train), heldout=short(cfg.heldout), steps=2, weights=(0.5,))
+else:
+    cfg = dataclasses.replace(cfg, weights=(0.5,))
+out = Path("runs/notebook_policy")
+shutil.rmtree(out, ignore_errors=True)
+sim = Simulator(cfg)
+record = train(cfg, out, resume=False, progress=False, sim=sim)
+h = record["history"]
+plt.figure(figsize=(5, 3)); plt.plot(h[:, 1], h[:, 2], "o-"); plt.xlabel("step"); plt.ylabel("relaxed loss"); plt.show()""",
+        ),
+        (
+            "code",
+            """import jax
+from vhmpc_jax.loop import batched
+from vhmpc_jax.policy.train import relaxed_objectives
+
+spec, theta, info = load_policy(out / "policies" / "w0", cfg.robot)
+P = params_of(cfg, cfg.heldout)
+learned = sim.hard(P, theta)  # hard horizons: the deployable policy
+rule = jax.jit(batched.batched_episodes(cfg.robot, batched.static_for(cfg.robot, 15.0, "fixed")))(P)
+for name, tr in (("learned", learned), ("Algorithm 1", rule)):
+    rtf, safe, goal = jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(tr, P)
+    print(f"{name:12s} realTimeFun {np.mean(rtf):8.2f}  safeFun {np.mean(safe):7.2f}  goal reached {np.asarray(tr.reached_goal).tolist()}")
+m = np.asarray(learned.active[0])
+plt.figure(figsize=(5, 3))
+plt.step(np.asarray(learned.t[0])[m], np.asarray(learned.horizon[0])[m], where="post", label="learned")
+m2 = np.asarray(rule.active[0])
+plt.step(np.asarray(rule.t[0])[m2], np.asarray(rule.horizon[0])[m2], where="post", label="Algorithm 1")
+plt.xlabel("t (s)"); plt.ylabel("horizon N"); plt.legend(); plt.show()""",
+        ),
+    ],
 }
 
 

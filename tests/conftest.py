@@ -1,7 +1,12 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
+
+# One persistent JAX compilation cache for the session (before JAX is imported): the same
+# program compiled by several tests, notebooks and subprocesses is compiled once.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="vhmpc-jax-cache-"))
 
 import pytest
 from hypothesis import settings

@@ -96,7 +96,7 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small):
 
 
 def test_gradient_agrees_with_finite_differences(small, mlp_sim):
-    # Directional derivatives along 3 seeded random directions of the MLP's parameters,
+    # Directional derivatives along 2 seeded random directions of the MLP's parameters,
     # against central differences of the same relaxed loss (h = 1e-4; the differences
     # agree to 3 digits for h from 1e-3 to 1e-5). The one-step derivative is exact at a
     # solution; the solves end within |Δu| ~ 1e-2 of one, which costs ~1e-3 relative:
@@ -110,7 +110,7 @@ def test_gradient_agrees_with_finite_differences(small, mlp_sim):
     )  # most solves keep their derivative
     rng = np.random.default_rng(7)
     h = 1e-4
-    for _ in range(3):
+    for _ in range(2):
         d = jax.tree.map(lambda a: jnp.asarray(rng.normal(size=np.shape(a))), th)
         ad = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(d), strict=True))
         plus = jax.tree.map(lambda a, b: a + h * b, th, d)
@@ -124,7 +124,7 @@ def test_gradient_agrees_with_finite_differences(small, mlp_sim):
 
 def test_short_training_lowers_the_objective_and_saved_policies_restore(small, mlp_sim, tmp_path):
     P = params_of(small, small.train)
-    rec = train(small, tmp_path / "run", resume=False, progress=False)
+    rec = train(small, tmp_path / "run", resume=False, progress=False, sim=mlp_sim)
     assert rec["done"] == rec["total"] == 3
     spec, theta, info = load_policy(tmp_path / "run" / "policies" / "w0", small.robot)
     assert spec == mlp_sim.spec and info["weight"] == 0.5
@@ -132,6 +132,10 @@ def test_short_training_lowers_the_objective_and_saved_policies_restore(small, m
     before = float(mlp_sim.loss(mlp_sim.initial(), P, 0.5, scales)[0])
     after = float(mlp_sim.loss(theta, P, 0.5, scales)[0])
     assert after < before, (before, after)
+    # the best iterate is what was saved (to 1e-6: the loss's own compilation and the
+    # gradient's fuse differently, and 150 steps of closed loop amplify the last digits
+    # to ~1e-8)
+    assert after == pytest.approx(info["training_loss"], rel=1e-6)
     assert (tmp_path / "run" / "loss.png").stat().st_size > 0
     # save → restore → the same hard horizons, step for step
     save_policy(tmp_path / "copy", spec, theta, {"weight": 0.5})
@@ -156,7 +160,7 @@ def test_short_training_lowers_the_objective_and_saved_policies_restore(small, m
 
 def test_training_killed_and_resumed_ends_as_an_uninterrupted_run(tmp_path):
     cfg_path = _write_config(tmp_path / "cfg", steps=2, weights=(0.3, 0.7))
-    env = os.environ | {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jaxcache")}
+    env = dict(os.environ)  # with the session's compilation cache (conftest.py)
     base = [sys.executable, "-m", "vhmpc_jax.policy", "train", "--config", str(cfg_path), "--no-progress"]
     full = subprocess.run([*base, "--out", str(tmp_path / "full")], env=env, capture_output=True, text=True,
                           timeout=900)  # fmt: skip

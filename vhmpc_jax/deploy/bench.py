@@ -48,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     for name, codegen, warm in variants:
         t0 = time.perf_counter()
-        builds[name] = IpoptMPC(robot, scenario.obstacles, codegen=codegen, warm_duals=warm)
+        builds[name] = IpoptMPC(
+            robot, scenario.obstacles, codegen=codegen, warm_duals=warm, report_violation=False
+        )
         builds[name].prepare([args.horizon])
         build_s[name] = time.perf_counter() - t0
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

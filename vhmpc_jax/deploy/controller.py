@@ -152,7 +152,13 @@ def run(
 ) -> Outcome:
     spec = ControllerSpec(None, mode="realtime")
     mpc_robot = dataclasses.replace(robot, robot_radius=robot.robot_radius + settings.margin)
-    solver = IpoptMPC(mpc_robot, scenario.obstacles, codegen=settings.codegen, warm_duals=settings.warm_duals)
+    solver = IpoptMPC(
+        mpc_robot,
+        scenario.obstacles,
+        codegen=settings.codegen,
+        warm_duals=settings.warm_duals,
+        report_violation=False,
+    )
     solver.prepare(reachable_horizons(robot, scenario, spec))  # every horizon, before the first command
     goal = np.asarray(scenario.goal, float)
     sizes = [ob.size for ob in scenario.obstacles]

@@ -17,6 +17,7 @@ reference under the same policy (:class:`PolicyHorizon`).
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -80,20 +81,27 @@ def rule_scores(cfg: PolicyConfig, X: np.ndarray) -> tuple[np.ndarray, dict]:
 
 def rule_front(cfg: PolicyConfig, out: Path, progress: bool) -> np.ndarray:
     """The rule's NSGA-II front (x of rank 1) from the tuner config ``cfg.tune`` (run in out/rule_nsga2)."""
-    from vhmpc_jax.tune.config import load_tune_config
     from vhmpc_jax.tune.report import front
     from vhmpc_jax.tune.search import run_search
 
-    if cfg.tune is None:
-        raise ConfigError(f"{cfg.source}: key 'tune' (the rule's NSGA-II run) is needed for 'eval'")
-    tcfg = load_tune_config(cfg.tune)
-    names = {s.name for s in tcfg.scenarios}, {s.name for s in cfg.train}
-    if names[0] != names[1] or tcfg.robot.source != cfg.robot.source:
-        raise ConfigError(f"{cfg.tune}: expected the policy's robot and training set ({cfg.source})")
+    tcfg = rule_tune_config(cfg)
     run_dir = Path(out) / "rule_nsga2"
     st = run_search(tcfg, run_dir, resume=run_dir.exists(), progress=progress)
     X, _ = front(st)
     return X
+
+
+def rule_tune_config(cfg: PolicyConfig):
+    """The tuner configuration of the rule's NSGA-II run, checked against the policy's."""
+    from vhmpc_jax.tune.config import load_tune_config
+
+    if cfg.tune is None:
+        raise ConfigError(f"{cfg.source}: key 'tune' (the rule's NSGA-II run) is needed for 'eval'")
+    tcfg = load_tune_config(cfg.tune)
+    bare = lambda items: [dataclasses.replace(x, source="") for x in items]  # noqa: E731
+    if bare(tcfg.scenarios) != bare(cfg.train) or bare([tcfg.robot]) != bare([cfg.robot]):
+        raise ConfigError(f"{cfg.tune}: expected the robot and training set of {cfg.source}")
+    return tcfg
 
 
 def classify(f: np.ndarray, front_F: np.ndarray) -> str:
@@ -136,6 +144,7 @@ def evaluate(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     """Score every trained policy and the rule's front on the held-out set; write the files."""
     out = Path(out)
     dirs = policy_dirs(out)
+    rule_tune_config(cfg)  # before anything runs
     sim = Simulator(cfg)
     rows, checks = [], []
     for d in dirs:

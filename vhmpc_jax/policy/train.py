@@ -265,23 +265,35 @@ def optimizer(cfg: PolicyConfig):
 
 
 def train(
-    cfg: PolicyConfig, out: Path, resume: bool, progress: bool = True, stop_after: int | None = None
+    cfg: PolicyConfig,
+    out: Path,
+    resume: bool,
+    progress: bool = True,
+    stop_after: int | None = None,
+    sim: Simulator | None = None,
 ) -> dict:
     """Train one policy per weight λ (in order), checkpointing every step; returns the run's record.
 
-    ``stop_after`` ends the run after that many (global) steps, as an interruption would.
+    Each weight's saved policy is its best iterate: the parameters with the lowest training
+    loss among those evaluated (the loss is not monotone: an episode that stops reaching
+    the goal is a cliff in θ, which a step can go over).
+
+    ``stop_after`` ends the run after that many (global) steps, as an interruption would;
+    ``sim`` reuses a Simulator of this configuration (and its compilations).
     """
     import optax
     from tqdm import tqdm
 
     out = Path(out)
-    sim = Simulator(cfg)
+    sim = sim or Simulator(cfg)
     P = params_of(cfg, cfg.train)
     opt = optimizer(cfg)
     theta0 = sim.initial()
     W, S = len(cfg.weights), cfg.steps
     target = {
         "thetas": [theta0] * W,
+        "best": [theta0] * W,
+        "best_loss": np.full(W, np.inf),
         "opt_state": opt.init(theta0),
         "history": np.zeros((W * S, len(HISTORY))),
     }
@@ -300,12 +312,15 @@ def train(
             )
         done, scales = int(meta["done"]), np.asarray(meta["scales"], float)
         thetas = [jax.tree.map(jnp.asarray, t) for t in state["thetas"]]
+        best = [jax.tree.map(jnp.asarray, t) for t in state["best"]]
+        best_loss = np.asarray(state["best_loss"], float)
         opt_state = jax.tree.map(jnp.asarray, state["opt_state"])
         history = np.asarray(state["history"])
     else:
         rtf0, safe0, _, _ = sim.objectives(theta0, P)
         scales = np.array([float(jnp.mean(rtf0)), float(jnp.mean(safe0))])
         done, thetas, opt_state, history = 0, [theta0] * W, opt.init(theta0), target["history"]
+        best, best_loss = [theta0] * W, np.full(W, np.inf)
     bar = tqdm(total=W * S, initial=done, disable=not progress, desc="policy", unit="step")
     try:
         while done < W * S and (stop_after is None or done < stop_after):
@@ -316,23 +331,38 @@ def train(
             (loss, (rtf, safe, goal, gated)), grads = sim.value_and_grad(
                 thetas[i], P, lam, jnp.asarray(scales)
             )
+            if float(loss) < best_loss[i]:
+                best[i], best_loss[i] = thetas[i], float(loss)
             updates, opt_state = opt.update(grads, opt_state, thetas[i])
             thetas[i] = optax.apply_updates(thetas[i], updates)
             history = np.array(history)
             means = [float(jnp.mean(a)) for a in (rtf, safe, goal)]
             history[done] = [i, s, float(loss), *means, float(jnp.sum(gated))]
             done += 1
-            arrays = {"thetas": thetas, "opt_state": opt_state, "history": history}
+            arrays = {
+                "thetas": thetas,
+                "best": best,
+                "best_loss": best_loss,
+                "opt_state": opt_state,
+                "history": history,
+            }
             ck.save(done, arrays, {"digest": cfg.digest(), "done": done, "scales": scales.tolist()})
             bar.update(1)
             bar.set_postfix(weight=cfg.weights[i], loss=f"{float(loss):.4f}")
     finally:
         bar.close()
         ck.close()
-    record = {"done": done, "total": W * S, "scales": scales.tolist(), "history": history[:done]}
+    record = {
+        "done": done,
+        "total": W * S,
+        "scales": scales.tolist(),
+        "history": history[:done],
+        "best_loss": best_loss.tolist(),
+    }
     if done == W * S:
         for i, w in enumerate(cfg.weights):
-            save_policy(out / "policies" / f"w{i}", sim.spec, thetas[i], {"weight": w, "config": cfg.source})
+            meta = {"weight": w, "config": cfg.source, "training_loss": best_loss[i]}
+            save_policy(out / "policies" / f"w{i}", sim.spec, best[i], meta)
         write_history(out, history)
         plot_loss(out / "loss.png", history, cfg.weights)
     return record

@@ -75,9 +75,14 @@ class IpoptMPC:
         cbf: bool = False,
         codegen: bool = False,
         warm_duals: bool = False,
+        report_violation: bool = True,
     ):
         self.robot = robot
         self.codegen = codegen
+        # The largest constraint violation of each solution (IpoptResult.violation, NaN when
+        # off): ~0.07 ms a solve, which the deploy controller, whose latency budget is 2 ms
+        # and which does not use it, leaves out.
+        self.report_violation = report_violation
         # Warm-start IPOPT's multipliers too (``warm_start_init_point``), from the previous
         # solve's, shifted and resized like the plan: the same solutions (to IPOPT's tolerance along
         # the paper's loops) in fewer iterations (tested). Used by the deploy controller;
@@ -202,7 +207,7 @@ class IpoptMPC:
         stats = b.solver.stats()
         w = np.asarray(sol["x"]).reshape(-1)
         plan = Plan(w[: 3 * (n + 1)].reshape(n + 1, 3), w[3 * (n + 1) :].reshape(n, 2))
-        viol = self.violation(w, p, b)
+        viol = self.violation(w, p, b) if self.report_violation else float("nan")
         ok = bool(stats.get("success", False)) and np.all(np.isfinite(w))
         if self.warm_duals:
             lam = (np.asarray(sol["lam_g"]).reshape(-1), np.asarray(sol["lam_x"]).reshape(-1))
