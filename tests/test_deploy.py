@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -397,3 +398,105 @@ def test_an_external_pose_stream_replaces_the_telemetry_pose(tmp_path):
         localiser.close()
     rows = [line.split(",") for line in (tmp_path / "log" / "deploy.csv").read_text().splitlines()[1:]]
     assert rows and all((float(r[1]), float(r[2])) == (0.5, 0.25) for r in rows)
+
+
+def test_ros_link_speaks_rosbridge_over_a_websocket():
+    """RosbridgeLink against a rosbridge-protocol server on loopback (tests/rosbridge_stand_in.py).
+
+    One link per process: roslibpy's Twisted reactor cannot be restarted once terminated.
+    """
+    from rosbridge_stand_in import RosbridgeStandIn
+
+    from vhmpc_jax.deploy.ros import RosbridgeLink
+
+    bridge = RosbridgeStandIn(cmd="/hawkbot/cmd_vel", pose="/odom")
+    bridge.publishing = False
+    try:
+        link = RosbridgeLink(
+            f"ros://127.0.0.1:{bridge.port}?cmd=/hawkbot/cmd_vel&pose=/odom&pose_type=nav_msgs/Odometry"
+        )
+        _wait(lambda: bridge.seen("subscribe", "/odom"), "the pose subscription")
+        assert bridge.seen("subscribe", "/odom")[0]["type"] == "nav_msgs/Odometry"
+        link.send(0.05, -0.2)
+        link.send(0.09, 0.3, P.Flag.HOLD)  # hold and e-stop go out as zero twists
+        _wait(lambda: len(bridge.seen("publish", "/hawkbot/cmd_vel")) == 2, "two commands")
+        sent = [o["msg"] for o in bridge.seen("publish", "/hawkbot/cmd_vel")]
+        assert [(m["linear"]["x"], m["angular"]["z"]) for m in sent] == [(0.05, -0.2), (0.0, 0.0)]
+        assert bridge.seen("advertise", "/hawkbot/cmd_vel")[0]["type"] == "geometry_msgs/Twist"
+        bridge.state = [1.25, -0.5, 2.0]
+        bridge.publish(bridge.odometry())
+        bridge.publish({"pose": {"position": {"x": 1.0}}})  # malformed: no orientation
+        got: list = []
+        malformed = P.Drop.MALFORMED.value
+        _wait(lambda: got.extend(link.poll()) or link.receive.dropped[malformed] == 1, "the poses")
+        assert len(got) == 1 and (got[0].x, got[0].y, got[0].theta) == pytest.approx((1.25, -0.5, 2.0))
+        assert link.receive.accepted == 1
+        link.close()
+        goodbyes = lambda: (
+            bridge.seen("unsubscribe", "/odom") and bridge.seen("unadvertise", "/hawkbot/cmd_vel")
+        )  # noqa: E731
+        _wait(goodbyes, "the goodbyes")
+    finally:
+        bridge.close()
+
+
+def test_deploy_drives_a_robot_through_rosbridge_to_the_goal(tmp_path):
+    """The deploy CLI with --link ros:// against the rosbridge stand-in's unicycle, 10× robot time."""
+    from rosbridge_stand_in import RosbridgeStandIn
+
+    from vhmpc_jax.config import load_robot, load_scenario
+    from vhmpc_jax.metrics import min_clearance
+
+    scenario, robot = load_scenario(REAL_SCENARIO), load_robot(REAL_ROBOT)
+    bridge = RosbridgeStandIn(start=scenario.start, pose="/odom", scale=10.0)
+    poses = []
+    try:
+        cmd = [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", REAL_ROBOT, "--scenario", REAL_SCENARIO,
+               "--link", f"ros://127.0.0.1:{bridge.port}?pose=/odom&pose_type=nav_msgs/Odometry",
+               "--log", str(tmp_path / "log"), "--time-scale", "10"]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while proc.poll() is None:
+            poses.append(list(bridge.state))
+            time.sleep(0.01)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        bridge.close()
+    assert proc.returncode == 0, err
+    assert "goal" in out
+    # where the stand-in's robot stopped: within the robot file's goal tolerance over (x, y, θ)
+    assert np.linalg.norm(np.array(bridge.state) - np.asarray(scenario.goal)) <= robot.goal_tolerance
+    clearance = min_clearance(np.array(poses)[:, :2], scenario.obstacles, robot.robot_radius)
+    assert clearance >= -0.005, clearance  # the collision tolerance's 5 mm
+    assert bridge.command == (0.0, 0.0)  # stopped at the goal
+
+
+def _wait(cond, what: str, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.01)
+
+
+def test_sigint_over_rosbridge_leaves_a_zero_twist(tmp_path):
+    """The shutdown's zero commands reach the robot before the link closes."""
+    from rosbridge_stand_in import RosbridgeStandIn
+
+    from vhmpc_jax.config import load_scenario
+
+    bridge = RosbridgeStandIn(start=load_scenario(REAL_SCENARIO).start, pose="/odom", scale=10.0)
+    try:
+        cmd = [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", REAL_ROBOT, "--scenario", REAL_SCENARIO,
+               "--link", f"ros://127.0.0.1:{bridge.port}?pose=/odom&pose_type=nav_msgs/Odometry",
+               "--time-scale", "10"]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait(lambda: bridge.command[0] > 0.05 or proc.poll() is not None, "the robot moving", timeout=60)
+        assert proc.poll() is None and bridge.command[0] > 0.05  # interrupted while driving
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        time.sleep(0.2)
+        assert proc.returncode == 130, (proc.returncode, err)
+        assert bridge.command == (0.0, 0.0)
+        assert bridge.seen("unadvertise", "/cmd_vel")
+    finally:
+        bridge.close()

@@ -112,7 +112,19 @@ class RosbridgeLink:
             out, self._inbox = self._inbox, []
         return out
 
-    def close(self) -> None:
+    def close(self, timeout: float = 2.0) -> None:
+        """Unsubscribe, unadvertise and close the WebSocket, then stop roslibpy's reactor.
+
+        roslibpy's ``terminate`` alone stops the reactor before it has written what is
+        queued, so the last commands (the zero twists of a shutdown) and the goodbyes never
+        left (found by tests/test_deploy.py against a rosbridge-protocol server). Closing
+        first and waiting for the connection to go flushes them.
+        """
+        gone = threading.Event()
+        self.client.on("close", lambda *_: gone.set())
         self.pose_topic.unsubscribe()
         self.cmd.unadvertise()
+        if self.client.is_connected:
+            self.client.close()
+            gone.wait(timeout)
         self.client.terminate()

@@ -50,6 +50,10 @@ class _Built:
     ubx: np.ndarray
     constraints: ca.Function  # w, p -> g, for checking a solution
 
+    def __post_init__(self):
+        # the bounds converted to CasADi matrices once: ~0.1 ms a solve otherwise
+        self.bounds = {k: ca.DM(getattr(self, k)) for k in ("lbx", "ubx", "lbg", "ubg")}
+
 
 class IpoptMPC:
     """Builds and caches one IPOPT solver per horizon; solves warm-started problems.
@@ -60,12 +64,17 @@ class IpoptMPC:
     a faster evaluation per IPOPT iteration (``python -m vhmpc_jax.deploy.bench``).
     """
 
-    # IPOPT options of the solvers that start from the previous solve's multipliers.
+    # IPOPT options of the solvers that start from the previous solve's multipliers (the
+    # deploy controller's). MUMPS's own row/column scaling is off too: this problem's KKT
+    # systems are small and well scaled, and skipping it saves ~0.3 ms of a ~2 ms solve at
+    # N = 20 with the same first controls (``python -m vhmpc_jax.deploy.bench``: max_u0_diff).
     WARM_OPTIONS = {
         "warm_start_init_point": "yes",
         "warm_start_bound_push": 1e-6,
         "warm_start_mult_bound_push": 1e-6,
         "mu_init": 1e-6,
+        "mumps_scaling": 0,
+        "mumps_permuting_scaling": 0,
     }
 
     def __init__(
@@ -202,7 +211,7 @@ class IpoptMPC:
         p = self.params(x0, goal)
         extra = {} if duals is None else {"lam_g0": duals[0], "lam_x0": duals[1]}
         t0 = time.perf_counter()
-        sol = b.solver(x0=w0, p=p, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg, **extra)
+        sol = b.solver(x0=w0, p=p, **b.bounds, **extra)
         wall = time.perf_counter() - t0
         stats = b.solver.stats()
         w = np.asarray(sol["x"]).reshape(-1)
