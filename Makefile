@@ -28,7 +28,7 @@ tune-paper: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
-## Only the slow tests (real-time closed loops and a wall-clock deploy; about 6 minutes).
+## Only the slow tests (real-time closed loops, a wall-clock deploy, the policy kill-and-resume; about 8 minutes).
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 

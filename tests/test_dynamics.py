@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from vhmpc_jax.dynamics import integrate, rk4_step, unicycle_exact
@@ -33,6 +33,7 @@ def test_rk4_is_fourth_order():
     w=st.floats(-1.6, 1.6),
     th=st.floats(-np.pi, np.pi),
 )
+@example(v=0.5, w=1e-12, th=1.0)  # once found: the closed form's cancellation at tiny ω
 def test_rk4_matches_exact_unicycle_at_the_paper_period(v, w, th):
     # One RK4 step of T = 0.1 s: local error O((ωT)^5 v T) ≲ 1e-7 m for the paper's bounds.
     x0, u = np.array([1.0, 2.0, th]), np.array([v, w])

@@ -158,6 +158,7 @@ def test_short_training_lowers_the_objective_and_saved_policies_restore(small, m
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "run").rglob("*")) == listing
 
 
+@pytest.mark.slow  # three training subprocesses, each compiling: ~2 min of the default suite's 15
 def test_training_killed_and_resumed_ends_as_an_uninterrupted_run(tmp_path):
     cfg_path = _write_config(tmp_path / "cfg", steps=2, weights=(0.3, 0.7))
     env = dict(os.environ)  # with the session's compilation cache (conftest.py)

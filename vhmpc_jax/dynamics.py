@@ -57,7 +57,9 @@ def unicycle_exact(x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
     """Closed-form unicycle motion under constant (v, ω) for ``t`` seconds (tests, checks)."""
     px, py, th = (float(c) for c in x)
     v, w = (float(c) for c in u)
-    if abs(w) < 1e-12:
-        return np.array([px + v * t * np.cos(th), py + v * t * np.sin(th), th])
-    th1 = th + w * t
-    return np.array([px + v / w * (np.sin(th1) - np.sin(th)), py - v / w * (np.cos(th1) - np.cos(th)), th1])
+    # v/ω·(sin(θ + ωt) − sin θ) = v·t·cos(θ + ωt/2)·sinc(ωt/2), and likewise for y: the
+    # same arc without the cancellation that v/ω·(…) suffers for small ω (hypothesis found
+    # ω = 1e-12 off by 4e-5 m).
+    half = 0.5 * w * t
+    chord = v * t * np.sinc(half / np.pi)  # np.sinc(x) = sin(πx)/(πx)
+    return np.array([px + chord * np.cos(th + half), py + chord * np.sin(th + half), th + w * t])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import socket
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -91,9 +92,46 @@ def main(argv: list[str] | None = None) -> int:
         result[name]["max_u0_diff"] = float(np.abs(np.array(u0[name]) - np.array(u0["plain"])).max())
         r = result[name]
         print(f"{name:8s} p50 {r['p50']:.2f} ms  p99 {r['p99']:.2f} ms  (build {build_s[name]:.1f} s)")
+    result["breakdown"] = breakdown(robot, scenario, states, args.horizon)
+    b = result["breakdown"]
+    print(
+        f"both: {b['iterations_p50']:.0f} IPOPT iterations a solve (p50); a call with max_iter = 0 "
+        f"{b['fixed_ms_p50']:.2f} ms; per iteration ~{b['per_iteration_ms']:.2f} ms"
+    )
     path = write_json(result, Path(args.out) / "latency.json")
     print(f"-> {path}")
     return 0
+
+
+def breakdown(robot, scenario, states, horizon: int) -> dict:
+    """Where the "both" build's solve time goes: iterations, and IPOPT's cost before any.
+
+    The fixed cost is the same warm-started call with ``max_iter = 0`` (IPOPT's setup, the
+    first evaluations, MUMPS's analysis): what no reduction of iterations can remove.
+    """
+    goal = np.asarray(scenario.goal, float)
+    fixed_robot = replace(robot, ipopt={**dict(robot.ipopt), "max_iter": 0})
+    solvers = [
+        IpoptMPC(rb, scenario.obstacles, codegen=True, warm_duals=True, report_violation=False)
+        for rb in (robot, fixed_robot)
+    ]
+    iters, wall, fixed = [], [], []
+    prev = None
+    for x in states:
+        guess = warm_start(prev, x, horizon, 1)
+        solvers[1]._duals = solvers[0]._duals  # the same multipliers for both calls
+        res = solvers[0].solve(x, goal, guess)
+        fixed.append(solvers[1].solve(x, goal, guess).wall_s)
+        iters.append(res.iterations)
+        wall.append(res.wall_s)
+        prev = res.plan if res.success else None
+    it, w, f = np.median(iters), np.median(wall) * 1e3, np.median(fixed) * 1e3
+    return {
+        "iterations_p50": float(it),
+        "solve_ms_p50": float(w),
+        "fixed_ms_p50": float(f),
+        "per_iteration_ms": float((w - f) / max(it, 1)),
+    }
 
 
 if __name__ == "__main__":
