@@ -432,9 +432,10 @@ def test_ros_link_speaks_rosbridge_over_a_websocket():
         assert len(got) == 1 and (got[0].x, got[0].y, got[0].theta) == pytest.approx((1.25, -0.5, 2.0))
         assert link.receive.accepted == 1
         link.close()
-        goodbyes = lambda: (
-            bridge.seen("unsubscribe", "/odom") and bridge.seen("unadvertise", "/hawkbot/cmd_vel")
-        )  # noqa: E731
+
+        def goodbyes():
+            return bridge.seen("unsubscribe", "/odom") and bridge.seen("unadvertise", "/hawkbot/cmd_vel")
+
         _wait(goodbyes, "the goodbyes")
     finally:
         bridge.close()
