@@ -51,7 +51,7 @@ class _Built:
     constraints: ca.Function  # w, p -> g, for checking a solution
 
     def __post_init__(self):
-        # the bounds converted to CasADi matrices once: ~0.1 ms a solve otherwise
+        # the bounds converted to CasADi matrices once, not on every solve
         self.bounds = {k: ca.DM(getattr(self, k)) for k in ("lbx", "ubx", "lbg", "ubg")}
 
 
@@ -66,8 +66,8 @@ class IpoptMPC:
 
     # IPOPT options of the solvers that start from the previous solve's multipliers (the
     # deploy controller's). MUMPS's own row/column scaling is off too: this problem's KKT
-    # systems are small and well scaled, and skipping it saves ~0.3 ms of a ~2 ms solve at
-    # N = 20 with the same first controls (``python -m vhmpc_jax.deploy.bench``: max_u0_diff).
+    # systems are small and well scaled, and skipping it shortens each solve with the same
+    # first controls (``python -m vhmpc_jax.deploy.bench``: p50 and max_u0_diff).
     WARM_OPTIONS = {
         "warm_start_init_point": "yes",
         "warm_start_bound_push": 1e-6,
