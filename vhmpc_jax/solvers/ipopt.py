@@ -65,9 +65,11 @@ class IpoptMPC:
     """
 
     # IPOPT options of the solvers that start from the previous solve's multipliers (the
-    # deploy controller's). MUMPS's own row/column scaling is off too: this problem's KKT
-    # systems are small and well scaled, and skipping it shortens each solve with the same
-    # first controls (``python -m vhmpc_jax.deploy.bench``: p50 and max_u0_diff).
+    # deploy controller's). MUMPS's own row/column scaling is off too, and IPOPT takes the
+    # linear solver's step without computing its residual (``fast_step_computation``):
+    # this problem's KKT systems are small and well scaled, and both shorten each solve
+    # with the same first controls (``python -m vhmpc_jax.deploy.bench``: p50, and
+    # max_u0_diff against the plain build).
     WARM_OPTIONS = {
         "warm_start_init_point": "yes",
         "warm_start_bound_push": 1e-6,
@@ -75,7 +77,11 @@ class IpoptMPC:
         "mu_init": 1e-6,
         "mumps_scaling": 0,
         "mumps_permuting_scaling": 0,
+        "fast_step_computation": "yes",
     }
+    # CasADi's own options for those solvers: no multipliers of the parameters (one
+    # derivative evaluation after every solve that nothing here reads).
+    WARM_NLPSOL_OPTIONS = {"calc_lam_p": False}
 
     def __init__(
         self,
@@ -181,6 +187,7 @@ class IpoptMPC:
         opts = {"ipopt": {"sb": "yes", **dict(rb.ipopt)}, "print_time": False}
         if warm:
             opts["ipopt"] |= self.WARM_OPTIONS
+            opts |= self.WARM_NLPSOL_OPTIONS
         if self.codegen:
             opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
         try:
