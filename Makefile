@@ -15,12 +15,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-## The main job: NSGA-II tuning on the JAX simulator, IPOPT validation, then the evaluation
-## scenario with the tuned rule beside N = 2/10/20 and CBF (runs/demo/REPORT.md).
+## The main job: the paper's NSGA-II search (ipopt_tree evaluator) and a grid, IPOPT validation,
+## then the evaluation scenario with the tuned rule beside N = 2/10/20 and CBF (runs/demo/REPORT.md).
 demo: $(STAMP)
 	$(PY) -m experiments.main_job --out runs/demo
 
-## The paper's full-size search (population 50, 200 generations; hours on a 2-core CPU).
+## The paper's search alone (population 50, 200 generations; minutes on a 2-core CPU).
 tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 

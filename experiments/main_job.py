@@ -1,11 +1,13 @@
 """The main job (``make demo``): tune, validate, then evaluate the tuned controller.
 
-    python -m experiments.main_job --out runs/demo [--config configs/tune/demo.toml]
+    python -m experiments.main_job --out runs/demo [--config configs/tune/paper.toml]
                                    [--eval-mode fixed|realtime]
 
-1. NSGA-II over the batched JAX simulator on the training scenario (``--config``;
-   resumes ``OUT/tune`` when it holds a run of the same configuration), and a grid over
-   the decision space (``grid.distances`` × every horizon) for the front's reference;
+1. the paper's NSGA-II (population 50, 200 generations) on the training scenario
+   (``--config``; resumes ``OUT/tune`` when it holds a run of the same configuration),
+   evaluated by the configuration's evaluator (``ipopt_tree``: the IPOPT reference whose
+   episodes share their common steps), and a grid over the decision space
+   (``grid.distances`` × every horizon) for the front's reference;
 2. the selected solution and front members re-evaluated by the IPOPT reference
    (``OUT/tune/validation.csv``);
 3. the evaluation scenario with the selected (threshold, horizon) beside the fixed
@@ -26,8 +28,9 @@ from vhmpc_jax.config import load_scenario
 from vhmpc_jax.io.plots import plot_horizon, plot_paths
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.tune.config import load_tune_config
+from vhmpc_jax.tune.evaluate import make_evaluator
 from vhmpc_jax.tune.report import grid_search, write_outputs
-from vhmpc_jax.tune.search import run_search
+from vhmpc_jax.tune.search import close_evaluator, run_search
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,7 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.main_job", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="runs/demo")
-    ap.add_argument("--config", default=str(ROOT / "configs" / "tune" / "demo.toml"))
+    ap.add_argument("--config", default=str(ROOT / "configs" / "tune" / "paper.toml"))
     ap.add_argument("--eval-mode", choices=("fixed", "realtime"), default="fixed")
     ap.add_argument("--no-grid", action="store_true", help="skip the grid over the decision space")
     ap.add_argument("--no-progress", action="store_true")
@@ -44,14 +47,23 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_tune_config(args.config)
     stages: dict[str, float] = {}
 
-    t0 = time.perf_counter()
-    st = run_search(cfg, out / "tune", resume=True, progress=not args.no_progress)
-    stages["tune (NSGA-II, JAX evaluator)"] = time.perf_counter() - t0
-    grid = None
-    if not args.no_grid:
+    # the IPOPT episode trees serve the search and then the grid, which reuses their steps
+    shared = make_evaluator(cfg, cfg.population) if cfg.solver == "ipopt_tree" else None
+    try:
         t0 = time.perf_counter()
-        grid = grid_search(cfg)
-        stages[f"grid ({cfg.grid_distances} distances x every horizon, JAX)"] = time.perf_counter() - t0
+        st = run_search(cfg, out / "tune", resume=True, progress=not args.no_progress, evaluator=shared)
+        stages[f"tune (NSGA-II, {cfg.evaluations} evaluations, {cfg.solver} evaluator)"] = (
+            time.perf_counter() - t0
+        )
+        grid = None
+        if not args.no_grid:
+            t0 = time.perf_counter()
+            grid = grid_search(cfg, shared)
+            stages[f"grid ({cfg.grid_distances} distances x every horizon, {cfg.solver})"] = (
+                time.perf_counter() - t0
+            )
+    finally:
+        close_evaluator(shared)
     t0 = time.perf_counter()
     summary = write_outputs(cfg, st, out / "tune", grid=grid)
     stages["IPOPT validation and tuning outputs"] = time.perf_counter() - t0

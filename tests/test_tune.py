@@ -54,7 +54,7 @@ def test_paper_config_has_the_papers_settings():
         5.0,
     )
     assert cfg.threshold == (0.2, 3.0) and cfg.large_horizon == (2, 20)
-    assert cfg.solver == "jax" and cfg.mode == "fixed"
+    assert cfg.solver == "ipopt_tree" and cfg.mode == "fixed"
 
 
 @pytest.mark.parametrize(
@@ -69,6 +69,8 @@ def test_paper_config_has_the_papers_settings():
         ("[operators]\nmutation_prob = 1.5\n", "key 'operators.mutation_prob': expected a probability"),
         ("[search]\npopulaton = 8\n", "unknown key 'search.populaton'"),
         ('mode = "realtime"\n', "'realtime' needs solver = 'ipopt'"),
+        ('mode = "realtime"\nsolver = "ipopt_tree"\n', "the ipopt_tree evaluator is fixed-mode"),
+        ('solver = "tree"\n', "key 'solver'"),
     ],
 )
 def test_bad_tune_config_is_refused_with_the_file_and_key(tmp_path, text, message):
@@ -241,6 +243,37 @@ def test_objectives_aggregate_mean_or_worst_and_failures_score_the_failure_score
     assert F.tolist() == [[-200.0, 30.0], [10_000.0, 10_000.0]]
     F, _ = aggregate([[_summary(-300.0, 20.0, fallback=1)]], robot, "mean")
     assert F.tolist() == [[10_000.0, 10_000.0]]  # a fallback solve is a failed run
+
+
+def test_tree_evaluator_gives_the_ipopt_evaluators_run_exactly(tmp_path):
+    # The same search under the IPOPT reference run episode by episode and under its
+    # episode trees (two worker processes): identical evaluations, bit for bit (the tree
+    # runs the reference's own step function; only the measured wall time may differ).
+    cfg = _cfg(seed=11, generations=3)
+    ref = run_search(cfg, tmp_path / "ipopt", resume=False, progress=False)
+    tree = run_search(
+        cfg.with_overrides(solver="ipopt_tree", workers=2), tmp_path / "tree", resume=False, progress=False
+    )
+    assert np.array_equal(_deterministic(ref.history), _deterministic(tree.history), equal_nan=True)
+    assert np.array_equal(ref.pop_X, tree.pop_X) and np.array_equal(ref.pop_F, tree.pop_F)
+
+
+def test_tree_evaluator_in_the_robust_mode_scores_every_scenario(tmp_path):
+    from vhmpc_jax.config import CONFIG_DIR, load_scenario_set
+    from vhmpc_jax.tune.evaluate import IpoptTreeEvaluator, aggregate, ipopt_summaries
+
+    two = load_scenario_set(CONFIG_DIR / "scenarios" / "random_fields.toml").scenarios[:2]
+    cfg = _cfg(aggregate="worst", solver="ipopt_tree", workers=2)
+    cfg = type(cfg)(**{**cfg.__dict__, "scenarios": two})
+    X = np.array([[0.9, 16.0], [0.5, 4.0], [2.0, 9.0]])
+    ev = IpoptTreeEvaluator(cfg, len(X))
+    try:
+        F, cols = ev(X)
+    finally:
+        ev.close()
+    F_ref, cols_ref = aggregate(ipopt_summaries(cfg, X, workers=1), cfg.robot, "worst")
+    assert np.array_equal(F, F_ref)
+    assert np.array_equal(cols["mean_horizon"], cols_ref["mean_horizon"])
 
 
 def test_robust_mode_evaluates_every_scenario_of_a_set(tmp_path):

@@ -123,6 +123,125 @@ def mpc_step(solver: IpoptMPC, x: np.ndarray, goal: np.ndarray, guess: Plan) -> 
     return guess, SolveStatus.FALLBACK, cold.return_status
 
 
+@dataclass(frozen=True)
+class LoopState:
+    """What the closed loop carries from one control step to the next."""
+
+    x: np.ndarray  # (3,) plant state
+    t: float  # simulated time, s
+    steps: int  # solves made so far
+    u_applied: np.ndarray  # (2,) command the plant runs (the real-time mode's previous one)
+    prev_plan: Plan | None  # last solve's plan, for the warm start
+    prev_dist: np.ndarray | None  # distances to the obstacles at the last solve
+
+
+@dataclass(frozen=True)
+class StepRow:
+    """One solve's row of the episode: the state it started from and what it decided."""
+
+    t: float
+    x: np.ndarray
+    u: np.ndarray
+    horizon: int
+    ms: float
+    status: int
+    ipopt_status: str
+
+
+def initial_state(scenario: Scenario) -> LoopState:
+    return LoopState(np.asarray(scenario.start, dtype=float), 0.0, 0, np.zeros(2), None, None)
+
+
+def finished(state: LoopState, scenario: Scenario, robot: RobotConfig) -> tuple[bool, bool]:
+    """(done, reached): the goal is reached or the time limit is up, before this step's solve."""
+    if goal_error(state.x, np.asarray(scenario.goal, dtype=float)) <= robot.goal_tolerance:
+        return True, True
+    return state.t >= scenario.time_limit, False
+
+
+def choose_horizon(
+    state: LoopState, scenario: Scenario, robot: RobotConfig, spec: ControllerSpec
+) -> tuple[int, np.ndarray]:
+    """Algorithm 1's horizon (or the fixed one) at this state, and the distances it used."""
+    dist = distances(scenario.obstacles, state.x[:2])
+    if spec.horizon is not None:
+        return spec.horizon, dist
+    sizes = [ob.size for ob in scenario.obstacles]
+    n = select_horizon(robot.horizon_rule, dist, state.prev_dist, sizes, robot.horizon_min, robot.horizon_max)
+    return n, dist
+
+
+def advance(
+    state: LoopState,
+    n: int,
+    dist: np.ndarray,
+    solver: IpoptMPC,
+    scenario: Scenario,
+    robot: RobotConfig,
+    spec: ControllerSpec,
+    clock: TimingModel | None = None,
+) -> tuple[StepRow, LoopState, bool]:
+    """One control step at horizon ``n``: solve, record, move the plant. Returns the row,
+    the next state and whether the robot collided on the way."""
+    t_step = time.perf_counter()
+    goal = np.asarray(scenario.goal, dtype=float)
+    T = robot.period
+    guess = warm_start(state.prev_plan, state.x, n, 1 if spec.mode == "fixed" else 0)
+    plan, status, ip_status = mpc_step(solver, state.x, goal, guess)
+    step_s = time.perf_counter() - t_step
+    if clock is not None:
+        step_s = float(clock.solve_time(n))
+    u = plan.U[0].copy()
+    row = StepRow(state.t, state.x, u, n, step_s * 1e3, int(status), ip_status)
+    steps = state.steps + 1
+    if spec.mode == "fixed":
+        x = integrate(state.x, u, T, T)
+        t, u_applied = steps * T, state.u_applied  # exact multiples of T, no accumulated rounding
+    else:
+        x = integrate(state.x, state.u_applied, step_s, T)
+        t, u_applied = state.t + step_s, u
+    collided = False
+    if scenario.obstacles:
+        clearance = float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
+        collided = clearance < -robot.collision_tolerance
+    return row, LoopState(x, t, steps, u_applied, plan, dist), collided
+
+
+def make_episode(
+    scenario: Scenario,
+    robot: RobotConfig,
+    spec: ControllerSpec,
+    rows: list[StepRow],
+    final: LoopState,
+    reached: bool,
+    collided: bool,
+    solver_builds: int = 0,
+    build_s: float = 0.0,
+) -> Episode:
+    """The recorded episode (with its summary) from its rows and the state it ended in."""
+    ep = Episode(
+        scenario=scenario,
+        robot=robot,
+        spec=spec,
+        t=np.array([r.t for r in rows], dtype=float),
+        x=np.array([r.x for r in rows], dtype=float).reshape(-1, 3),
+        u=np.array([r.u for r in rows], dtype=float).reshape(-1, 2),
+        horizon=np.array([r.horizon for r in rows], dtype=int),
+        solve_ms=np.array([r.ms for r in rows], dtype=float),
+        status=np.array([r.status for r in rows], dtype=int),
+        ipopt_status=[r.ipopt_status for r in rows],
+        x_final=final.x,
+        t_final=final.t,
+        reached_goal=reached,
+        collided=collided,
+        timed_out=not reached and not collided,
+        solver_builds=solver_builds,
+        build_s=build_s,
+    )
+    ep.summary = summarize(ep)
+    return ep
+
+
 def run_episode(
     scenario: Scenario,
     robot: RobotConfig,
@@ -155,83 +274,21 @@ def run_episode(
         solver.prepare(list(range(robot.horizon_min, robot.horizon_max + 1)))
     builds_before = solver.builds
 
-    goal = np.asarray(scenario.goal, dtype=float)
-    sizes = [ob.size for ob in scenario.obstacles]
-    T = robot.period
-    x = np.asarray(scenario.start, dtype=float)
-    u_applied = np.zeros(2)
-    t = 0.0
-    prev_plan: Plan | None = None
-    prev_dist = None
-    rows_t, rows_x, rows_u, rows_n, rows_ms, rows_st, rows_ip = [], [], [], [], [], [], []
+    state = initial_state(scenario)
+    rows: list[StepRow] = []
     reached = collided = False
-    shift_steps = 1 if spec.mode == "fixed" else 0
-
-    while True:
-        if goal_error(x, goal) <= robot.goal_tolerance:
-            reached = True
+    while not collided:
+        done, reached = finished(state, scenario, robot)
+        if done:
             break
-        if t >= scenario.time_limit:
-            break
-        t_step = time.perf_counter()
-        dist = distances(scenario.obstacles, x[:2])
+        n, dist = choose_horizon(state, scenario, robot, spec)
         if horizon_fn is not None:
-            n = int(horizon_fn(x))
-        elif spec.horizon is None:
-            n = select_horizon(
-                robot.horizon_rule, dist, prev_dist, sizes, robot.horizon_min, robot.horizon_max
-            )
-        else:
-            n = spec.horizon
-        guess = warm_start(prev_plan, x, n, shift_steps)
-        plan, status, ip_status = mpc_step(solver, x, goal, guess)
-        step_s = time.perf_counter() - t_step
-        if clock is not None:
-            step_s = float(clock.solve_time(n))
-
-        rows_t.append(t)
-        rows_x.append(x)
-        rows_u.append(plan.U[0].copy())
-        rows_n.append(n)
-        rows_ms.append(step_s * 1e3)
-        rows_st.append(int(status))
-        rows_ip.append(ip_status)
-
-        if spec.mode == "fixed":
-            x = integrate(x, plan.U[0], T, T)
-            t = len(rows_t) * T  # exact multiples of T, no accumulated rounding
-        else:
-            x = integrate(x, u_applied, step_s, T)
-            t += step_s
-            u_applied = plan.U[0].copy()
-        prev_plan, prev_dist = plan, dist
-        if scenario.obstacles:
-            clearance = float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
-            if clearance < -robot.collision_tolerance:
-                collided = True
-                break
-
-    ep = Episode(
-        scenario=scenario,
-        robot=robot,
-        spec=spec,
-        t=np.array(rows_t, dtype=float),
-        x=np.array(rows_x, dtype=float).reshape(-1, 3),
-        u=np.array(rows_u, dtype=float).reshape(-1, 2),
-        horizon=np.array(rows_n, dtype=int),
-        solve_ms=np.array(rows_ms, dtype=float),
-        status=np.array(rows_st, dtype=int),
-        ipopt_status=rows_ip,
-        x_final=x,
-        t_final=t,
-        reached_goal=reached,
-        collided=collided,
-        timed_out=not reached and not collided,
-        solver_builds=solver.builds - builds_before,
-        build_s=solver.build_s,
+            n = int(horizon_fn(state.x))
+        row, state, collided = advance(state, n, dist, solver, scenario, robot, spec, clock)
+        rows.append(row)
+    return make_episode(
+        scenario, robot, spec, rows, state, reached, collided, solver.builds - builds_before, solver.build_s
     )
-    ep.summary = summarize(ep)
-    return ep
 
 
 _TIMING: list[TimingModel] = []

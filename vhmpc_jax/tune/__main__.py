@@ -27,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pop", type=int, help="population size")
     ap.add_argument("--generations", type=int, help="generations after the initial population")
     ap.add_argument("--mode", choices=("fixed", "realtime"))
-    ap.add_argument("--solver", choices=("jax", "ipopt"), help="evaluator (default: the config's)")
+    ap.add_argument(
+        "--solver", choices=("jax", "ipopt", "ipopt_tree"), help="evaluator (default: the config's)"
+    )
     ap.add_argument("--grid", action="store_true", help="also evaluate a dense grid of the decision space")
     ap.add_argument("--no-validate", action="store_true", help="skip the IPOPT re-evaluation")
     ap.add_argument("--no-progress", action="store_true")

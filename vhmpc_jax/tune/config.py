@@ -34,7 +34,9 @@ class TuneConfig:
     scenarios: tuple[Scenario, ...]  # one (the paper) or a set (robust mode)
     aggregate: str  # "mean" or "worst" over the scenarios (one scenario: either)
     mode: str = "fixed"  # plant mode: "fixed" (JAX or IPOPT) or "realtime" (IPOPT)
-    solver: str = "jax"  # evaluator: "jax" (batched) or "ipopt" (reference, process pool)
+    # evaluator: "jax" (batched), "ipopt" (reference, process pool) or "ipopt_tree" (the
+    # reference, sharing the steps episodes have in common: vhmpc_jax/loop/tree.py)
+    solver: str = "jax"
     seed: int = 1
     population: int = 50
     generations: int = 200  # after the initial population
@@ -82,10 +84,10 @@ class TuneConfig:
             raise ConfigError(f"{where}: --pop: expected an integer ≥ 4, got {cfg.population}")
         if cfg.generations < 0:
             raise ConfigError(f"{where}: --generations: expected an integer ≥ 0, got {cfg.generations}")
-        if cfg.mode == "realtime" and cfg.solver == "jax":
+        if cfg.mode == "realtime" and cfg.solver != "ipopt":
             raise ConfigError(
-                f"{where}: --mode realtime needs solver = 'ipopt' (the measured rate); the JAX "
-                "evaluator runs the fixed plant mode"
+                f"{where}: --mode realtime needs solver = 'ipopt' (the measured rate); the "
+                f"{cfg.solver} evaluator runs the fixed plant mode"
             )
         return cfg
 
@@ -115,7 +117,7 @@ def load_tune_config(path: str | Path) -> TuneConfig:
     scenario_file = top.string("scenario")
     scenarios = load_scenario_set(base / scenario_file).scenarios
     mode = top.string("mode", d.mode, choices=("fixed", "realtime"))
-    solver = top.string("solver", d.solver, choices=("jax", "ipopt"))
+    solver = top.string("solver", d.solver, choices=("jax", "ipopt", "ipopt_tree"))
     seed = top.integer("seed", d.seed, check=lambda v: v >= 0, expected="a non-negative integer")
 
     s = top.table("search")
@@ -172,8 +174,8 @@ def load_tune_config(path: str | Path) -> TuneConfig:
         workers=workers,
         grid_distances=grid,
     )
-    if cfg.mode == "realtime" and cfg.solver == "jax":
+    if cfg.mode == "realtime" and cfg.solver != "ipopt":
         raise ConfigError(
-            f"{name}: key 'mode': 'realtime' needs solver = 'ipopt'; the JAX evaluator is fixed-mode"
+            f"{name}: key 'mode': 'realtime' needs solver = 'ipopt'; the {cfg.solver} evaluator is fixed-mode"
         )
     return cfg

@@ -146,5 +146,36 @@ class IpoptEvaluator:
         return aggregate(ipopt_summaries(self.cfg, np.asarray(X, float)), self.cfg.robot, self.cfg.aggregate)
 
 
+class IpoptTreeEvaluator:
+    """The IPOPT reference (fixed mode), its episodes sharing the steps they have in common.
+
+    The same objectives as :class:`IpoptEvaluator`, bit for bit, from fewer solves: the
+    trees (:mod:`vhmpc_jax.loop.tree`) live in ``cfg.workers`` processes for the
+    evaluator's lifetime, so each generation reuses the steps of all earlier ones.
+    """
+
+    def __init__(self, cfg: TuneConfig, batch: int):
+        from vhmpc_jax.loop.tree import TreePool
+
+        self.cfg, self.batch = cfg, batch
+        self.pool = TreePool(cfg.scenarios, cfg.robot, cfg.workers)
+
+    def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
+        rules = [
+            (r.horizon_rule.threshold, r.horizon_rule.large_horizon)
+            for r in (rule(self.cfg.robot, x) for x in X)
+        ]
+        return aggregate(self.pool.summaries(rules), self.cfg.robot, self.cfg.aggregate)
+
+    def progress(self) -> dict:
+        """The share of steps taken from the trees so far (for the progress bar)."""
+        total = self.pool.solves + self.pool.reused
+        return {"reused": f"{self.pool.reused / total:.0%}" if total else "-"}
+
+    def close(self) -> None:
+        self.pool.close()
+
+
 def make_evaluator(cfg: TuneConfig, batch: int):
-    return JaxEvaluator(cfg, batch) if cfg.solver == "jax" else IpoptEvaluator(cfg, batch)
+    kind = {"jax": JaxEvaluator, "ipopt": IpoptEvaluator, "ipopt_tree": IpoptTreeEvaluator}[cfg.solver]
+    return kind(cfg, batch)

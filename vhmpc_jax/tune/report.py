@@ -14,7 +14,7 @@ import numpy as np
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.tune.config import TuneConfig
 from vhmpc_jax.tune.evaluate import aggregate, ipopt_summaries, make_evaluator
-from vhmpc_jax.tune.search import COLUMNS, State, hypervolume, ranks
+from vhmpc_jax.tune.search import COLUMNS, State, close_evaluator, hypervolume, ranks
 
 
 def unique_rows(X: np.ndarray, F: np.ndarray, r: np.ndarray):
@@ -59,14 +59,14 @@ def validate(cfg: TuneConfig, X: np.ndarray, F: np.ndarray, members: list[int], 
             "selected": j == 0 and len(members) > 0 and i == members[0],
             "threshold_m": float(X[i, 0]),
             "large_horizon": int(X[i, 1]),
-            "jax_real_time_fun": float(F[i, 0]),
+            "tuner_real_time_fun": float(F[i, 0]),
             "ipopt_real_time_fun": float(F_ip[j, 0]),
-            "jax_safe_fun": float(F[i, 1]),
+            "tuner_safe_fun": float(F[i, 1]),
             "ipopt_safe_fun": float(F_ip[j, 1]),
             "ipopt_failed_episodes": int(cols["failed_episodes"][j]),
         }
         for key in ("real_time_fun", "safe_fun"):
-            a, b = row[f"ipopt_{key}"], row[f"jax_{key}"]
+            a, b = row[f"ipopt_{key}"], row[f"tuner_{key}"]
             row[f"{key}_rel_diff"] = abs(b - a) / abs(a) if a else float("nan")
         rows.append(row)
     with open(out / "validation.csv", "w", newline="") as fh:
@@ -76,12 +76,23 @@ def validate(cfg: TuneConfig, X: np.ndarray, F: np.ndarray, members: list[int], 
     return rows
 
 
-def grid_search(cfg: TuneConfig):
-    """A dense grid (distances × every horizon) evaluated in one batch: (X, F, front mask)."""
+def grid_search(cfg: TuneConfig, evaluator=None):
+    """A dense grid (distances × every horizon) evaluated in one batch: (X, F, front mask).
+
+    ``evaluator``: an open one to use (an ``ipopt_tree`` evaluator that ran the search
+    reuses its steps); by default a new one, closed after.
+    """
     d = np.linspace(cfg.threshold[0], cfg.threshold[1], cfg.grid_distances)
     h = np.arange(cfg.large_horizon[0], cfg.large_horizon[1] + 1)
     X = np.array([(a, b) for a in d for b in h], float)
-    F, _ = make_evaluator(cfg, len(X))(X)
+    if evaluator is not None:
+        F, _ = evaluator(X)
+        return X, F, ranks(F) == 1
+    evaluator = make_evaluator(cfg, len(X))
+    try:
+        F, _ = evaluator(X)
+    finally:
+        close_evaluator(evaluator)
     return X, F, ranks(F) == 1
 
 
@@ -235,15 +246,15 @@ def _report(cfg: TuneConfig, s: dict, rows: list[dict]) -> str:
             "",
             "## IPOPT validation (validation.csv)",
             "",
-            "| selected | threshold m | N | realTimeFun JAX | realTimeFun IPOPT "
-            "| safeFun JAX | safeFun IPOPT |",
+            f"| selected | threshold m | N | realTimeFun {cfg.solver} | realTimeFun IPOPT "
+            f"| safeFun {cfg.solver} | safeFun IPOPT |",
             "|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             lines.append(
                 f"| {'yes' if r['selected'] else ''} | {r['threshold_m']:.3f} | {r['large_horizon']} | "
-                f"{r['jax_real_time_fun']:.3f} | {r['ipopt_real_time_fun']:.3f} | "
-                f"{r['jax_safe_fun']:.3f} | {r['ipopt_safe_fun']:.3f} |"
+                f"{r['tuner_real_time_fun']:.3f} | {r['ipopt_real_time_fun']:.3f} | "
+                f"{r['tuner_safe_fun']:.3f} | {r['ipopt_safe_fun']:.3f} |"
             )
         v = s["validation"]
         lines += [

@@ -196,8 +196,19 @@ def write_evaluations(st: State, out: Path) -> Path:
     return path
 
 
-def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True) -> State:
-    """NSGA-II to completion (or from the latest checkpoint on); returns the final state."""
+def close_evaluator(evaluator) -> None:
+    """Stop an evaluator's worker processes, if it has any."""
+    close = getattr(evaluator, "close", None)
+    if close is not None:
+        close()
+
+
+def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, evaluator=None) -> State:
+    """NSGA-II to completion (or from the latest checkpoint on); returns the final state.
+
+    ``evaluator``: one to use (and leave open) instead of a new one (the main job shares
+    the episode trees of ``solver = "ipopt_tree"`` with its grid).
+    """
     from pymoo.core.evaluator import Evaluator
     from pymoo.problems.static import StaticProblem
     from tqdm import tqdm
@@ -228,7 +239,9 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True) 
         st = State(digest=digest)
     else:
         _restore(alg, problem, st)
-    evaluator = make_evaluator(cfg, cfg.population)
+    own = evaluator is None
+    if own:
+        evaluator = make_evaluator(cfg, cfg.population)
     bar = tqdm(
         total=cfg.generations + 1,
         initial=st.generation + 1,
@@ -264,9 +277,12 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True) 
                 evals_per_s=f"{len(X) * len(cfg.scenarios) / dt:.2f}",
                 hv=f"{st.hypervolume[-1]:.4g}",
                 best_rtf=f"{best_under(st.pop_F, cfg.safe_threshold):.2f}",
+                **getattr(evaluator, "progress", lambda: {})(),
             )
     finally:
         bar.close()
         ckpt.close()
+        if own:
+            close_evaluator(evaluator)
     write_evaluations(st, out)
     return st

@@ -1,0 +1,82 @@
+"""Episode trees: the IPOPT reference's episodes, sharing their common steps, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
+from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+from vhmpc_jax.loop.tree import EpisodeTree, TreePool
+
+ROBOT = load_robot(CONFIG_DIR / "robot" / "paper_sim.toml")
+TRAIN = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
+
+
+def _drawn_rules(seed: int, count: int) -> list[tuple[float, int]]:
+    """Tuner-like individuals: a few distinct thresholds, several sharing an expanded horizon."""
+    rng = np.random.default_rng(seed)
+    rules = [(float(rng.uniform(0.2, 3.0)), int(rng.integers(2, 21))) for _ in range(count)]
+    # neighbours of the first: the same horizon, thresholds a few centimetres apart
+    d, n = rules[0]
+    rules += [(d + 0.01, n), (d - 0.02, n)]
+    return rules
+
+
+def _same(a, b) -> None:
+    """Episode a is episode b: every recorded state, control, horizon and status, exactly."""
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert np.array_equal(a.horizon, b.horizon) and np.array_equal(a.status, b.status)
+    assert np.array_equal(a.x_final, b.x_final) and a.t_final == b.t_final
+    assert (a.reached_goal, a.collided, a.timed_out) == (b.reached_goal, b.collided, b.timed_out)
+    for key in ("real_time_fun", "safe_fun", "rms_curvature", "min_clearance_m"):
+        assert a.summary[key] == b.summary[key], key
+
+
+def test_tree_episodes_are_the_reference_episodes_and_share_steps():
+    # Exact equality (no tolerance): the tree runs the reference's own step function on
+    # the same inputs, so any difference is a bug in what the tree keys or carries.
+    tree = EpisodeTree(TRAIN, ROBOT)
+    rules = _drawn_rules(0, 5)
+    steps = 0
+    for d, n in rules:
+        robot = ROBOT.with_rule(d, n)
+        ep = tree.run(robot)
+        _same(ep, run_episode(TRAIN, robot, ControllerSpec(None)))
+        steps += len(ep.t)
+    assert tree.solves + tree.reused == steps
+    # every episode starts with the same short-horizon approach, and the neighbours share more
+    assert tree.reused > 0.2 * steps
+    before = tree.solves
+    again = tree.run(ROBOT.with_rule(*rules[0]))
+    assert tree.solves == before, "an episode run twice must be read from the tree"
+    _same(again, run_episode(TRAIN, ROBOT.with_rule(*rules[0]), ControllerSpec(None)))
+
+
+def test_tree_that_is_dropped_for_memory_gives_the_same_answers():
+    tree = EpisodeTree(TRAIN, ROBOT, max_nodes=50)
+    a = tree.run(ROBOT.with_rule(0.9, 16))
+    b = tree.run(ROBOT.with_rule(0.9, 16))
+    assert tree.resets == 1
+    _same(a, b)
+
+
+def test_tree_refuses_a_robot_that_differs_beyond_its_rule():
+    tree = EpisodeTree(TRAIN, ROBOT)
+    other = load_robot(CONFIG_DIR / "robot" / "paper_real.toml")
+    with pytest.raises(ValueError, match="more than its horizon rule"):
+        tree.run(other)
+
+
+def test_pool_returns_each_rule_its_own_summaries_in_order():
+    rules = [(0.9, 16), (0.5, 4), (1.3, 16), (0.7, 9)]
+    with TreePool([TRAIN], ROBOT, workers=2) as pool:
+        first = pool.summaries(rules)
+        solved = pool.solves
+        again = pool.summaries(rules[::-1])
+        assert pool.solves == solved > 0, "the second batch must come from the trees"
+        assert pool.reused >= sum(len(s[0]["horizons"]) for s in again)
+    for (d, n), s, r in zip(rules, first, again[::-1], strict=True):
+        ref = run_episode(TRAIN, ROBOT.with_rule(d, n), ControllerSpec(None)).summary
+        for key in ("real_time_fun", "safe_fun", "num_solves", "horizons"):
+            assert s[0][key] == ref[key] == r[0][key], (d, n, key)
