@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     cfg = load_tune_config(args.config)
     stages: dict[str, float] = {}
+    reuse = ""
 
     # the IPOPT episode trees serve the search and then the grid, which reuses their steps
     shared = make_evaluator(cfg, cfg.population) if cfg.solver == "ipopt_tree" else None
@@ -61,6 +62,13 @@ def main(argv: list[str] | None = None) -> int:
             grid = grid_search(cfg, shared)
             stages[f"grid ({cfg.grid_distances} distances x every horizon, {cfg.solver})"] = (
                 time.perf_counter() - t0
+            )
+        if shared is not None:
+            p = shared.pool
+            reuse = (
+                f"Episode trees: {p.solves} steps solved, {p.reused} read from the trees "
+                f"({p.reused / max(p.solves + p.reused, 1):.1%} of all steps), "
+                f"largest worker tree {p.largest_tree()} steps."
             )
     finally:
         close_evaluator(shared)
@@ -90,7 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     table = {r.label: {k: r.summary[k] for k in PATH_METRICS} for r in runs}
     stages["evaluation scenario (IPOPT, 5 controllers)"] = time.perf_counter() - t0
-    write_json({"stages_s": stages, "tune": summary, "evaluation": table}, out / "main_job.json")
+    write_json(
+        {"stages_s": stages, "tune": summary, "evaluation": table, "episode_trees": reuse},
+        out / "main_job.json",
+    )
 
     total = sum(stages.values())
     lines = [
@@ -103,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|",
         *(f"| {k} | {v:.1f} |" for k, v in stages.items()),
         f"| total | {total:.1f} |",
+        "",
+        reuse,
         "",
         "## Tuning",
         "",

@@ -76,6 +76,7 @@ def test_pool_returns_each_rule_its_own_summaries_in_order():
         again = pool.summaries(rules[::-1])
         assert pool.solves == solved > 0, "the second batch must come from the trees"
         assert pool.reused >= sum(len(s[0]["horizons"]) for s in again)
+        assert 0 < pool.largest_tree() <= pool.solves + 1  # a worker's tree: its solved steps and the root
     for (d, n), s, r in zip(rules, first, again[::-1], strict=True):
         ref = run_episode(TRAIN, ROBOT.with_rule(d, n), ControllerSpec(None)).summary
         for key in ("real_time_fun", "safe_fun", "num_solves", "horizons"):

@@ -124,7 +124,8 @@ def _worker(conn, scenarios: Sequence[Scenario], robot: RobotConfig, cbf: bool) 
         except Exception:  # noqa: BLE001 - reported to the caller, which raises it
             conn.send(("error", traceback.format_exc()))
             continue
-        conn.send((out, sum(t.solves for t in trees), sum(t.reused for t in trees)))
+        counts = sum(t.solves for t in trees), sum(t.reused for t in trees), max(t.nodes for t in trees)
+        conn.send((out, *counts))
     conn.close()
 
 
@@ -158,6 +159,11 @@ class TreePool:
             self.procs.append(p)
         self.owner: dict[tuple[int, int], int] = {}
         self._counts = np.zeros((len(self.conns), 2), dtype=np.int64)  # per worker: solved, reused
+        self._nodes = np.zeros(len(self.conns), dtype=np.int64)  # per worker: its largest tree's steps
+
+    def largest_tree(self) -> int:
+        """Steps held by the largest tree of any worker (what sets the memory)."""
+        return int(self._nodes.max())
 
     @property
     def solves(self) -> int:
@@ -190,8 +196,9 @@ class TreePool:
                 reply = self.conns[w].recv()
                 if reply[0] == "error":
                     raise RuntimeError(f"episode-tree worker {w} failed:\n{reply[1]}")
-                res, solved, reused = reply
+                res, solved, reused, nodes = reply
                 self._counts[w] = solved, reused
+                self._nodes[w] = nodes
                 for i, summ in zip(idx, res, strict=True):
                     out[i] = summ
         return out
