@@ -81,3 +81,14 @@ def test_pool_returns_each_rule_its_own_summaries_in_order():
         ref = run_episode(TRAIN, ROBOT.with_rule(d, n), ControllerSpec(None)).summary
         for key in ("real_time_fun", "safe_fun", "num_solves", "horizons"):
             assert s[0][key] == ref[key] == r[0][key], (d, n, key)
+
+
+def test_pool_whose_worker_was_killed_says_so():
+    import os
+    import signal
+
+    with TreePool([TRAIN], ROBOT, workers=1) as pool:
+        os.kill(pool.procs[0].pid, signal.SIGKILL)
+        pool.procs[0].join(timeout=30)
+        with pytest.raises(RuntimeError, match=r"worker 0 died \(exit code -9\)"):
+            pool.summaries([(0.9, 16)])

@@ -116,7 +116,10 @@ def _without_rule(robot: RobotConfig) -> RobotConfig:
 def _worker(conn, scenarios: Sequence[Scenario], robot: RobotConfig, cbf: bool) -> None:
     trees = [EpisodeTree(s, robot, cbf) for s in scenarios]
     while True:
-        msg = conn.recv()
+        try:
+            msg = conn.recv()
+        except EOFError:  # the parent is gone (killed): nothing left to serve
+            break
         if msg is None:
             break
         try:
@@ -189,11 +192,17 @@ class TreePool:
             pending[w] += self.NEW_EPISODE_STEPS
         for w, idx in enumerate(jobs):
             if idx:
-                self.conns[w].send([(float(rules[i][0]), int(rules[i][1])) for i in idx])
+                try:
+                    self.conns[w].send([(float(rules[i][0]), int(rules[i][1])) for i in idx])
+                except OSError:  # BrokenPipeError: the worker is gone
+                    self._dead(w)
         out: list = [None] * len(rules)
         for w, idx in enumerate(jobs):
             if idx:
-                reply = self.conns[w].recv()
+                try:
+                    reply = self.conns[w].recv()
+                except EOFError:
+                    self._dead(w)
                 if reply[0] == "error":
                     raise RuntimeError(f"episode-tree worker {w} failed:\n{reply[1]}")
                 res, solved, reused, nodes = reply
@@ -202,6 +211,10 @@ class TreePool:
                 for i, summ in zip(idx, res, strict=True):
                     out[i] = summ
         return out
+
+    def _dead(self, w: int):
+        self.procs[w].join(timeout=5)
+        raise RuntimeError(f"episode-tree worker {w} died (exit code {self.procs[w].exitcode})")
 
     def close(self) -> None:
         for c, p in zip(self.conns, self.procs, strict=True):
