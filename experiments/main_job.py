@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -44,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    # shown relative to the working directory when it lies below it (REPORT.md, selected.json)
+    rel = os.path.relpath(args.config)
+    args.config = rel if not rel.startswith("..") else args.config
     cfg = load_tune_config(args.config)
     stages: dict[str, float] = {}
     reuse = ""
