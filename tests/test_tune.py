@@ -136,8 +136,29 @@ def _tune(out: Path, generations: int, *extra: str) -> list[str]:
 
 
 def _tune_cmd(out: Path, *extra: str) -> list[str]:
-    """The kill-and-resume run: 4 generations, IPOPT evaluator (no compilation), no validation."""
-    return _tune(out, 4, "--solver", "ipopt", "--seed", "7", "--no-validate", *extra)
+    """The kill-and-resume run: 4 generations, the IPOPT tree evaluator (the paper
+    configuration's; no compilation) in two worker processes, no validation."""
+    return _tune(out, 4, "--solver", "ipopt_tree", "--seed", "7", "--no-validate", *extra)
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path):
@@ -149,8 +170,15 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path):
     while not (cut / "checkpoints" / "1").is_dir():
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
+    workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
+    # the evaluator's worker processes see their parent gone and exit on their own
+    assert workers, "the tree evaluator's workers were not found"
+    deadline = time.monotonic() + 60
+    while any(_alive(w) for w in workers):
+        assert time.monotonic() < deadline, "worker processes outlived their killed parent"
+        time.sleep(0.1)
     assert len(_csv(cut / "evaluations.csv")) < len(_csv(full / "evaluations.csv"))
     # Without --resume the directory is refused and left as it is.
     before = (cut / "evaluations.csv").read_bytes()
