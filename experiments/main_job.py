@@ -31,7 +31,7 @@ from vhmpc_jax.io.results import write_json
 from vhmpc_jax.tune.config import load_tune_config
 from vhmpc_jax.tune.evaluate import make_evaluator
 from vhmpc_jax.tune.report import grid_search, write_outputs
-from vhmpc_jax.tune.search import close_evaluator, run_search
+from vhmpc_jax.tune.search import run_search
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"largest worker tree {p.largest_tree()} steps."
             )
     finally:
-        close_evaluator(shared)
+        if shared is not None:
+            shared.close()
     t0 = time.perf_counter()
     summary = write_outputs(cfg, st, out / "tune", grid=grid)
     stages["IPOPT validation and tuning outputs"] = time.perf_counter() - t0

@@ -160,10 +160,13 @@ def finished(state: LoopState, scenario: Scenario, robot: RobotConfig) -> tuple[
 
 
 def choose_horizon(
-    state: LoopState, scenario: Scenario, robot: RobotConfig, spec: ControllerSpec
+    state: LoopState, scenario: Scenario, robot: RobotConfig, spec: ControllerSpec, horizon_fn=None
 ) -> tuple[int, np.ndarray]:
-    """Algorithm 1's horizon (or the fixed one) at this state, and the distances it used."""
+    """The horizon at this state, and the obstacle distances: ``horizon_fn(x)`` when given,
+    else the fixed horizon, else Algorithm 1's."""
     dist = distances(scenario.obstacles, state.x[:2])
+    if horizon_fn is not None:
+        return int(horizon_fn(state.x)), dist
     if spec.horizon is not None:
         return spec.horizon, dist
     sizes = [ob.size for ob in scenario.obstacles]
@@ -281,9 +284,7 @@ def run_episode(
         done, reached = finished(state, scenario, robot)
         if done:
             break
-        n, dist = choose_horizon(state, scenario, robot, spec)
-        if horizon_fn is not None:
-            n = int(horizon_fn(state.x))
+        n, dist = choose_horizon(state, scenario, robot, spec, horizon_fn)
         row, state, collided = advance(state, n, dist, solver, scenario, robot, spec, clock)
         rows.append(row)
     return make_episode(

@@ -65,6 +65,7 @@ class EpisodeTree:
         self.spec = ControllerSpec(None, cbf=cbf, mode="fixed")
         self.solver = IpoptMPC(robot, scenario.obstacles, cbf=cbf)
         self.solver.prepare(range(robot.horizon_min, robot.horizon_max + 1))
+        self._key = _without_rule(robot)
         self.solves = 0  # steps solved
         self.reused = 0  # steps taken from the tree
         self.resets = 0
@@ -76,7 +77,7 @@ class EpisodeTree:
 
     def run(self, robot: RobotConfig) -> Episode:
         """The reference episode of ``robot`` (this tree's robot with its own horizon rule)."""
-        if _without_rule(robot) != _without_rule(self.robot):
+        if _without_rule(robot) != self._key:
             raise ValueError(
                 f"robot {robot.name!r} differs from the tree's {self.robot.name!r} "
                 "in more than its horizon rule"
@@ -197,19 +198,24 @@ class TreePool:
                 except OSError:  # BrokenPipeError: the worker is gone
                     self._dead(w)
         out: list = [None] * len(rules)
-        for w, idx in enumerate(jobs):
-            if idx:
-                try:
-                    reply = self.conns[w].recv()
-                except EOFError:
-                    self._dead(w)
-                if reply[0] == "error":
-                    raise RuntimeError(f"episode-tree worker {w} failed:\n{reply[1]}")
-                res, solved, reused, nodes = reply
-                self._counts[w] = solved, reused
-                self._nodes[w] = nodes
-                for i, summ in zip(idx, res, strict=True):
-                    out[i] = summ
+        failed = None
+        for w, idx in enumerate(jobs):  # every reply is read, so no pipe is left holding one
+            if not idx:
+                continue
+            try:
+                reply = self.conns[w].recv()
+            except EOFError:
+                self._dead(w)
+            if reply[0] == "error":
+                failed = failed or f"episode-tree worker {w} failed:\n{reply[1]}"
+                continue
+            res, solved, reused, nodes = reply
+            self._counts[w] = solved, reused
+            self._nodes[w] = nodes
+            for i, summ in zip(idx, res, strict=True):
+                out[i] = summ
+        if failed:
+            raise RuntimeError(failed)
         return out
 
     def _dead(self, w: int):

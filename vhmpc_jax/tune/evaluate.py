@@ -80,7 +80,18 @@ def aggregate(summaries: list[list[dict]], robot: RobotConfig, how: str) -> tupl
     return F, {k: np.asarray(v, float) for k, v in cols.items()}
 
 
-class JaxEvaluator:
+class Evaluator:
+    """What the search asks of every evaluator besides ``__call__(X) -> (F, metric columns)``:
+    extra progress-bar fields, and a ``close`` that stops whatever it started."""
+
+    def progress(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class JaxEvaluator(Evaluator):
     """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call."""
 
     def __init__(self, cfg: TuneConfig, batch: int):
@@ -136,7 +147,7 @@ def ipopt_summaries(cfg: TuneConfig, X: np.ndarray, workers: int | None = None) 
     return [flat[i * S : (i + 1) * S] for i in range(len(X))]
 
 
-class IpoptEvaluator:
+class IpoptEvaluator(Evaluator):
     """The IPOPT reference as the evaluator (either plant mode; the paper's own setting)."""
 
     def __init__(self, cfg: TuneConfig, batch: int):
@@ -146,7 +157,7 @@ class IpoptEvaluator:
         return aggregate(ipopt_summaries(self.cfg, np.asarray(X, float)), self.cfg.robot, self.cfg.aggregate)
 
 
-class IpoptTreeEvaluator:
+class IpoptTreeEvaluator(Evaluator):
     """The IPOPT reference (fixed mode), its episodes sharing the steps they have in common.
 
     The same objectives as :class:`IpoptEvaluator`, bit for bit, from fewer solves: the
@@ -176,6 +187,6 @@ class IpoptTreeEvaluator:
         self.pool.close()
 
 
-def make_evaluator(cfg: TuneConfig, batch: int):
+def make_evaluator(cfg: TuneConfig, batch: int) -> Evaluator:
     kind = {"jax": JaxEvaluator, "ipopt": IpoptEvaluator, "ipopt_tree": IpoptTreeEvaluator}[cfg.solver]
     return kind(cfg, batch)

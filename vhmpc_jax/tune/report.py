@@ -14,7 +14,7 @@ import numpy as np
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.tune.config import TuneConfig
 from vhmpc_jax.tune.evaluate import aggregate, ipopt_summaries, make_evaluator
-from vhmpc_jax.tune.search import COLUMNS, State, close_evaluator, hypervolume, ranks
+from vhmpc_jax.tune.search import COLUMNS, State, hypervolume, ranks
 
 
 def unique_rows(X: np.ndarray, F: np.ndarray, r: np.ndarray):
@@ -85,14 +85,14 @@ def grid_search(cfg: TuneConfig, evaluator=None):
     d = np.linspace(cfg.threshold[0], cfg.threshold[1], cfg.grid_distances)
     h = np.arange(cfg.large_horizon[0], cfg.large_horizon[1] + 1)
     X = np.array([(a, b) for a in d for b in h], float)
-    if evaluator is not None:
-        F, _ = evaluator(X)
-        return X, F, ranks(F) == 1
-    evaluator = make_evaluator(cfg, len(X))
+    own = evaluator is None
+    if own:
+        evaluator = make_evaluator(cfg, len(X))
     try:
         F, _ = evaluator(X)
     finally:
-        close_evaluator(evaluator)
+        if own:
+            evaluator.close()
     return X, F, ranks(F) == 1
 
 

@@ -196,13 +196,6 @@ def write_evaluations(st: State, out: Path) -> Path:
     return path
 
 
-def close_evaluator(evaluator) -> None:
-    """Stop an evaluator's worker processes, if it has any."""
-    close = getattr(evaluator, "close", None)
-    if close is not None:
-        close()
-
-
 def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, evaluator=None) -> State:
     """NSGA-II to completion (or from the latest checkpoint on); returns the final state.
 
@@ -277,12 +270,12 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
                 evals_per_s=f"{len(X) * len(cfg.scenarios) / dt:.2f}",
                 hv=f"{st.hypervolume[-1]:.4g}",
                 best_rtf=f"{best_under(st.pop_F, cfg.safe_threshold):.2f}",
-                **getattr(evaluator, "progress", lambda: {})(),
+                **evaluator.progress(),
             )
     finally:
         bar.close()
         ckpt.close()
         if own:
-            close_evaluator(evaluator)
+            evaluator.close()
     write_evaluations(st, out)
     return st
