@@ -257,22 +257,30 @@ def runner(robot):
 
 
 def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, train, evaluation, robot):
-    a = batched.episode_params(train, robot, None, False, CAP)
-    b = batched.episode_params(evaluation, robot, 10, True, CAP)
-    ab = runner(jax.tree.map(jnp.asarray, batched.stack([a, b])))
-    aa = runner(jax.tree.map(jnp.asarray, batched.stack([a, a])))
+    # Three paper configurations, among them N = 2 on the training scenario, whose robot
+    # meets the box face at full speed (the solve that needs the merit weight above the
+    # obstacle's dual, see jaxmpc._merit_weight); each member's result is the same in
+    # another position among other neighbours.
+    jobs = (
+        (train, ControllerSpec(None)),
+        (evaluation, ControllerSpec(10, cbf=True)),
+        (train, ControllerSpec(2)),
+    )
+    a, b, c = (batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs)
+    abc = runner(jax.tree.map(jnp.asarray, batched.stack([a, b, c])))
+    cab = runner(jax.tree.map(jnp.asarray, batched.stack([c, a, b])))
     for field in ("x", "u", "horizon", "status", "steps"):
-        assert np.array_equal(np.asarray(getattr(ab, field))[0], np.asarray(getattr(aa, field))[1]), field
-    for i, (scenario, spec) in enumerate(
-        ((train, ControllerSpec(None)), (evaluation, ControllerSpec(10, cbf=True)))
-    ):
+        for i in range(3):
+            got, moved = np.asarray(getattr(abc, field))[i], np.asarray(getattr(cab, field))[(i + 1) % 3]
+            assert np.array_equal(got, moved), (field, i)
+    for i, (scenario, spec) in enumerate(jobs):
         ref = run_episode(scenario, robot, spec)
-        active = np.asarray(ab.active[i])
-        pts = np.vstack([np.asarray(ab.x[i])[active, :2], np.asarray(ab.x_final[i])[None, :2]])
-        assert bool(ab.reached_goal[i]) and not bool(ab.collided[i])
+        active = np.asarray(abc.active[i])
+        pts = np.vstack([np.asarray(abc.x[i])[active, :2], np.asarray(abc.x_final[i])[None, :2]])
+        assert bool(abc.reached_goal[i]) and not bool(abc.collided[i]), i
         assert hausdorff(pts, ref.points) <= 0.05
-        assert abs(int(ab.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
-        assert sorted(set(np.asarray(ab.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
+        assert abs(int(abc.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
+        assert sorted(set(np.asarray(abc.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
 
 
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
@@ -323,9 +331,11 @@ def test_batch_is_sharded_over_devices_and_padding_is_dropped(tmp_path):
 
 def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
     # The step of the N = 2 training loop where the robot meets the box face at full speed
-    # (the first whose IPOPT solution brakes): from IPOPT's own warm start the JAX solver
-    # returns IPOPT's braking first control, so the closed loops' parting there (docs/jax.md)
-    # comes from the warm start each loop carries, not from the solve.
+    # (the first whose IPOPT solution brakes). From IPOPT's own warm start the JAX solver
+    # returns IPOPT's braking first control whether the 18 stages beyond the horizon are
+    # padded with zeros (as the JAX loop pads them) or with the last control. With a merit
+    # weight fixed below the obstacle's dual (≈ 1.2e4 here) the zero-padded solve stalls
+    # at full speed, 1.8 cm inside the clearance (experiments/diagnose_n2.py).
     ep = run_episode(train, robot, ControllerSpec(2))
     braking = int(np.argmax(ep.u[:, 0] < 0.45))
     solver = IpoptMPC(robot, train.obstacles)
@@ -336,15 +346,23 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
         res = solver.solve(ep.x[i], goal, guess)
         prev = res.plan
     w = batched.weights(robot, 1.0)
-    U0 = np.vstack([guess.U, np.repeat(guess.U[-1:], N_MAX - 2, 0)])
+    U0 = np.stack(
+        [
+            np.vstack([guess.U, np.zeros((N_MAX - 2, 2))]),
+            np.vstack([guess.U, np.repeat(guess.U[-1:], N_MAX - 2, 0)]),
+        ]
+    )
     sol = jax.jit(
-        lambda u: jaxmpc.solve(
-            w, _obs(train), jnp.asarray(ep.x[braking]), jnp.asarray(goal), 2, u, jnp.zeros((N_MAX, CAP))
+        jax.vmap(
+            lambda u: jaxmpc.solve(
+                w, _obs(train), jnp.asarray(ep.x[braking]), jnp.asarray(goal), 2, u, jnp.zeros((N_MAX, CAP))
+            )
         )
     )(jnp.asarray(U0))
     assert res.plan.U[0, 0] < 0.45
-    assert np.allclose(np.asarray(sol.U[0]), res.plan.U[0], atol=1e-3)
-    assert float(sol.violation) <= 1e-6
+    for padding in range(2):
+        assert np.allclose(np.asarray(sol.U[padding, 0]), res.plan.U[0], atol=1e-3), padding
+        assert float(sol.violation[padding]) <= 1e-6, padding
 
 
 def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):

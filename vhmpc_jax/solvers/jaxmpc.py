@@ -342,7 +342,15 @@ class Options(NamedTuple):
     mu_min: float = 1e-9
     slack0: float = 1e-3  # a violated constraint starts from this slack
     tau: float = 0.995  # fraction to the boundary
-    nu: float = 1e4  # weight of the constraint residual in the line-search merit
+    nu: float = 1.0  # weight of the constraint residual in the line-search merit (its floor)
+    # The ℓ1 merit is exact, and a Newton step a descent direction for it, only while its
+    # weight exceeds the duals: each iteration raises it to nu_dual × max z where that is
+    # larger (never lowers it). Without this a solve whose obstacle dual grows past nu (the
+    # N = 2 robot meeting the training box at full speed: z ≈ 1.2e4) stalls, every trial
+    # step rejected, 1.8 cm inside the clearance (docs/jax.md). 0 disables the update.
+    nu_dual: float = 2.0
+    nu_max: float = 1e10  # cap of the descent rule's weight (see _merit_weight)
+    slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
     reg: float = 1e-6
     reg_indefinite: float = 10.0
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.02)
@@ -431,8 +439,13 @@ class _Problem:
         c = jnp.where(self.act, c.reshape(-1), 1.0)  # inactive rows: constant, always satisfied
         return jnp.concatenate([c, u - self.lo, self.hi - u])
 
-    def merit(self, u, s, mu):
-        return self.f(u) - mu * jnp.sum(jnp.log(s)) + self.opt.nu * jnp.sum(jnp.abs(self.g(u) - s))
+    def merit(self, u, s, mu, nu=None):
+        return self.merit_at(u, self.g(u), s, mu, nu)
+
+    def merit_at(self, u, g, s, mu, nu=None):
+        """The ℓ1 merit at u, given g(u)."""
+        nu = self.opt.nu if nu is None else nu
+        return self.f(u) - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(g - s))
 
     def newton(self, u, s, z, mu, plain=False):
         """(f, g, Δu, Δs) at (u, s, z, μ); ``plain``: no inertia correction (a solution's
@@ -529,47 +542,80 @@ class _Problem:
         return sm.f, gu, du, jnp.concatenate([dc, du, -du]) + (gu - s)
 
 
-def _iterate(pb: _Problem, U0, z0, warm):
-    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)."""
+class _State(NamedTuple):
+    """The interior-point iterate: controls, slacks, duals, barrier parameter, merit weight."""
+
+    u: jax.Array
+    s: jax.Array
+    z: jax.Array
+    mu: jax.Array
+    nu: jax.Array
+
+
+def _start(pb: _Problem, U0, z0, warm) -> _State:
+    """The first iterate from the warm start (U0, z0)."""
     opt, N = pb.opt, pb.N
-    lo, hi, act = pb.lo, pb.hi, pb.act
-    nu_ = 2 * N
-    merit = pb.merit
-    u = jnp.clip(U0.reshape(-1), lo, hi)
-    g0 = pb.g(u)
-    s = jnp.maximum(g0, opt.slack0)
-    zc = jnp.where(act, z0.reshape(-1), 0.0)
-    z = jnp.concatenate([zc, jnp.zeros(2 * nu_)])
+    u = jnp.clip(U0.reshape(-1), pb.lo, pb.hi)
+    s = jnp.maximum(pb.g(u), opt.slack0)
+    zc = jnp.where(pb.act, z0.reshape(-1), 0.0)
+    z = jnp.concatenate([zc, jnp.zeros(4 * N)])
     mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
     z = jnp.maximum(z, mu / s)
+    return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype))
 
-    def body(i, carry):
-        u, s, z, mu = carry
-        f0, gu, du, ds = pb.newton(u, s, z, mu)
-        sig = z / s
-        dz = mu / s - z - sig * ds
-        # fraction to the boundary for s and z
-        # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
-        a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
-        a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
-        a_s = jnp.clip(a_s, 0.0, 1.0)
-        a_z = jnp.clip(a_z, 0.0, 1.0)
 
-        def cand(alpha):
-            a = alpha * a_s
-            un, sn = u + a * du, s + a * ds
-            return un, sn, merit(un, sn, mu)
+def _merit_weight(pb: _Problem, u, s, z, mu, gu, du, ds):
+    """The least ℓ1 weight for the Newton step (Δu, Δs): above the duals (the merit is
+    exact) and large enough for the step to decrease the merit by at least
+    ρ·ν·‖g − s‖₁ to first order (Nocedal & Wright, eq. 18.36, without the curvature term):
+    ∇φᵀd ≤ (1 − ρ) ν ‖g − s‖₁ with φ the barrier objective, ρ = 0.1."""
+    opt = pb.opt
+    dphi = jax.jvp(pb.f, (u,), (du,))[1] - mu * jnp.sum(ds / s)
+    res = jnp.sum(jnp.abs(gu - s))
+    need = jnp.where((dphi > 0) & (res > 0), dphi / (0.9 * jnp.where(res > 0, res, 1.0)), 0.0)
+    return jnp.maximum(opt.nu_dual * jnp.max(z), jnp.minimum(need, opt.nu_max))
 
-        us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
-        ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
-        b = jnp.argmin(ms)
-        m0 = f0 - mu * jnp.sum(jnp.log(s)) + opt.nu * jnp.sum(jnp.abs(gu - s))
-        keep = ms[b] < m0
-        alpha = jnp.asarray(opt.alphas, u.dtype)[b]
-        u = jnp.where(keep, us[b], u)
-        s = jnp.where(keep, ss[b], s)
-        z = jnp.where(keep, z + alpha * a_z * dz, z)
-        mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
-        return u, s, z, mu
 
-    return jax.lax.fori_loop(0, opt.iters, body, (u, s, z, mu))
+def _iteration(pb: _Problem, st: _State):
+    """One interior-point iteration: the next iterate, and (step length taken, accepted)."""
+    opt = pb.opt
+    u, s, z, mu, nu = st
+    f0, gu, du, ds = pb.newton(u, s, z, mu)
+    nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, u, s, z, mu, gu, du, ds)))
+    sig = z / s
+    dz = mu / s - z - sig * ds
+    # fraction to the boundary for s and z
+    # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
+    a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
+    a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
+    a_s = jnp.clip(a_s, 0.0, 1.0)
+    a_z = jnp.clip(a_z, 0.0, 1.0)
+
+    def cand(alpha):
+        a = alpha * a_s
+        un = u + a * du
+        # slack reset: a row satisfied beyond its linearisation (a convex distance's
+        # linearisation underestimates it) takes its slack up to its value, which lowers
+        # both the barrier and the residual; without it the curvature of a constraint far
+        # from active makes the ℓ1 residual reject the steps that decrease the cost
+        gn = pb.g(un)
+        sn = jnp.maximum(s + a * ds, gn) if opt.slack_reset else s + a * ds
+        return un, sn, pb.merit_at(un, gn, sn, mu, nu)
+
+    us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
+    ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
+    b = jnp.argmin(ms)
+    m0 = f0 - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(gu - s))
+    keep = ms[b] < m0
+    alpha = jnp.asarray(opt.alphas, u.dtype)[b]
+    u = jnp.where(keep, us[b], u)
+    s = jnp.where(keep, ss[b], s)
+    z = jnp.where(keep, z + alpha * a_z * dz, z)
+    mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
+    return _State(u, s, z, mu, nu), (alpha * a_s, keep)
+
+
+def _iterate(pb: _Problem, U0, z0, warm):
+    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)."""
+    st = jax.lax.fori_loop(0, pb.opt.iters, lambda i, st: _iteration(pb, st)[0], _start(pb, U0, z0, warm))
+    return st.u, st.s, st.z, st.mu
