@@ -278,6 +278,7 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         active = np.asarray(abc.active[i])
         pts = np.vstack([np.asarray(abc.x[i])[active, :2], np.asarray(abc.x_final[i])[None, :2]])
         assert bool(abc.reached_goal[i]) and not bool(abc.collided[i]), i
+        assert not np.any(np.asarray(abc.infeasible[i])), i
         assert hausdorff(pts, ref.points) <= 0.05
         assert abs(int(abc.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
         assert sorted(set(np.asarray(abc.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
@@ -363,6 +364,16 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
     for padding in range(2):
         assert np.allclose(np.asarray(sol.U[padding, 0]), res.plan.U[0], atol=1e-3), padding
         assert float(sol.violation[padding]) <= 1e-6, padding
+        assert bool(sol.feasible[padding]), padding
+    # the stalled solve of a fixed weight is not reported as feasible
+    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False)
+    stalled = jax.jit(
+        lambda u: jaxmpc.solve(
+            w, _obs(train), jnp.asarray(ep.x[braking]), jnp.asarray(goal), 2, u, jnp.zeros((N_MAX, CAP)), fixed
+        )
+    )(jnp.asarray(U0[0]))
+    assert bool(stalled.ok) and not bool(stalled.feasible)
+    assert float(stalled.violation) > 1e-2 and float(stalled.U[0, 0]) > robot.v_max
 
 
 def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):

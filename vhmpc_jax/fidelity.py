@@ -184,6 +184,7 @@ def closed_loop(quick: bool) -> dict:
                 "jax_collided": sj["collided"],
                 "jax_reached_goal": sj["reached_goal"],
                 "jax_max_violation_m": sj["max_violation_m"],
+                "jax_infeasible_solves": sj["infeasible_solves"],
             }
             row["meets_targets"] = bool(
                 row["hausdorff_m"] <= 0.05

@@ -70,6 +70,7 @@ class Trace(NamedTuple):
     timed_out: jax.Array  # () bool
     nu: jax.Array  # (S,) the horizon before rounding (a horizon policy's output; = horizon for the rules)
     residual: jax.Array  # (S,) each solve's jaxmpc.Solution.residual (0 unless differentiable)
+    infeasible: jax.Array  # (S,) bool: a solve whose jaxmpc.Solution.feasible is False
 
 
 class HorizonInputs(NamedTuple):
@@ -278,6 +279,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
             jnp.where(solve_now, sol.violation, 0.0),
             jnp.where(solve_now, nu, 0.0),
             jnp.where(solve_now, sol.residual, 0.0),
+            solve_now & ~sol.feasible,
         )
         return new, rec
 
@@ -313,7 +315,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
     else:
         final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
-    ts, xs, us, ns, status, active, viol, nus, res = recs
+    ts, xs, us, ns, status, active, viol, nus, res, infeas = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
         ts,
@@ -331,6 +333,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         ~final.reached & ~final.collided,
         nus,
         res,
+        infeas,
     )
 
 
@@ -465,7 +468,11 @@ def to_episode(
         collided=bool(tr.collided),
         timed_out=bool(tr.timed_out),
     )
-    ep.summary = summarize(ep) | {"solver": "jax", "max_violation_m": float(tr.violation[m].max(initial=0.0))}
+    ep.summary = summarize(ep) | {
+        "solver": "jax",
+        "max_violation_m": float(tr.violation[m].max(initial=0.0)),
+        "infeasible_solves": int(tr.infeasible[m].sum()),
+    }
     return ep
 
 

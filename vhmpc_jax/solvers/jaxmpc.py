@@ -50,6 +50,8 @@ from vhmpc_jax.ops import jax_ops
 jax.config.update("jax_enable_x64", True)
 
 OPS = jax_ops()
+FEASIBLE_TOL = 1e-4  # m, the constraint violation a feasible solution may keep (IPOPT's default)
+BOX_TOL = 1e-9  # how far outside its box a feasible solution's control may lie
 
 
 class Weights(NamedTuple):
@@ -79,7 +81,11 @@ class Solution(NamedTuple):
     lam: jax.Array  # (N, C) multipliers, to warm-start the next solve
     cost: jax.Array  # () the MPC objective (without penalty terms)
     violation: jax.Array  # () largest constraint violation over active stages, m
-    ok: jax.Array  # () bool: a finite solution (the violation is reported, not judged, here)
+    ok: jax.Array  # () bool: a finite solution (the loop falls back to its guess otherwise)
+    # () bool: ok, obstacle/CBF rows of the active stages violated by at most FEASIBLE_TOL
+    # (IPOPT's constr_viol_tol) and every control inside its box (a stalled solve may
+    # leave either); the loop records it per step
+    feasible: jax.Array | bool = True
     # max |Δu| of a Newton step at the solution (Options.differentiable only, else 0): the
     # derivatives are those of a solution only where it is small; above diff_tol they are 0
     residual: jax.Array | float = 0.0
@@ -414,7 +420,9 @@ def solve(
     cost = objective(w, X, U, goal, n, opt.temperature)
     lam = jnp.where(actm, z[: N * c.shape[1]].reshape(N, -1), 0.0)
     ok = jnp.all(jnp.isfinite(U)) & jnp.isfinite(cost)
-    return Solution(X, U, lam, cost, violation, ok, residual)
+    in_box = jnp.all((U >= w.u_min - BOX_TOL) & (U <= w.u_max + BOX_TOL))
+    feasible = ok & (violation <= FEASIBLE_TOL) & in_box
+    return Solution(X, U, lam, cost, violation, ok, feasible=feasible, residual=residual)
 
 
 class _Problem:
