@@ -73,16 +73,21 @@ def diagnose(name: str, opt: jaxmpc.Options, robot, sc, ei) -> None:
         prev = solver.solve(ei.x[i], goal, guess).plan
     codes, params, valid = pack(sc.obstacles, 1)
     obs = jaxmpc.Obstacles(jnp.asarray(codes), jnp.asarray(params), jnp.asarray(valid))
-    pb = jaxmpc._Problem(batched.weights(robot, 1.0), obs, jnp.asarray(ei.x[k]), jnp.asarray(goal), N, opt, N_MAX)
+    pb = jaxmpc._Problem(
+        batched.weights(robot, 1.0), obs, jnp.asarray(ei.x[k]), jnp.asarray(goal), N, opt, N_MAX
+    )
     trace, st = trace_solve(pb, np.vstack([guess.U, np.zeros((N_MAX - N, 2))]))
     first_reject = next((i for i, (_, kept) in enumerate(trace) if not kept), None)
     g = np.asarray(pb.g(st.u))
     print(f"  from IPOPT's warm start: JAX u0 {np.round(np.asarray(st.u[:2]), 6)}")
-    print("  step length per iteration (x: every trial rejected):", " ".join(f"{a:.2g}{'' if kept else 'x'}" for a, kept in trace))
+    print(
+        "  step length per iteration (x: every trial rejected):",
+        " ".join(f"{a:.2g}{'' if kept else 'x'}" for a, kept in trace),
+    )
     print(f"  first iteration whose every trial step is rejected: {first_reject}")
     print(
-        f"  at the end: largest obstacle dual {float(jnp.max(st.z[: pb.d_rows])):.3g}, merit weight {float(st.nu):.3g}, "
-        f"largest violation {max(0.0, -g.min()):.2e}"
+        f"  at the end: largest obstacle dual {float(jnp.max(st.z[: pb.d_rows])):.3g}, "
+        f"merit weight {float(st.nu):.3g}, largest violation {max(0.0, -g.min()):.2e}"
     )
 
 

@@ -281,7 +281,9 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         assert not np.any(np.asarray(abc.infeasible[i])), i
         assert hausdorff(pts, ref.points) <= 0.05
         assert abs(int(abc.steps[i]) - ref.summary["num_solves"]) <= 0.05 * ref.summary["num_solves"]
-        assert sorted(set(np.asarray(abc.horizon[i])[active].tolist())) == sorted(set(ref.summary["horizons"]))
+        assert sorted(set(np.asarray(abc.horizon[i])[active].tolist())) == sorted(
+            set(ref.summary["horizons"])
+        )
 
 
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
@@ -369,7 +371,14 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
     fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False)
     stalled = jax.jit(
         lambda u: jaxmpc.solve(
-            w, _obs(train), jnp.asarray(ep.x[braking]), jnp.asarray(goal), 2, u, jnp.zeros((N_MAX, CAP)), fixed
+            w,
+            _obs(train),
+            jnp.asarray(ep.x[braking]),
+            jnp.asarray(goal),
+            2,
+            u,
+            jnp.zeros((N_MAX, CAP)),
+            fixed,
         )
     )(jnp.asarray(U0[0]))
     assert bool(stalled.ok) and not bool(stalled.feasible)
