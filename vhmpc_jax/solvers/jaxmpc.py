@@ -349,11 +349,12 @@ class Options(NamedTuple):
     slack0: float = 1e-3  # a violated constraint starts from this slack
     tau: float = 0.995  # fraction to the boundary
     nu: float = 1.0  # weight of the constraint residual in the line-search merit (its floor)
-    # The ℓ1 merit is exact, and a Newton step a descent direction for it, only while its
-    # weight exceeds the duals: each iteration raises it to nu_dual × max z where that is
-    # larger (never lowers it). Without this a solve whose obstacle dual grows past nu (the
-    # N = 2 robot meeting the training box at full speed: z ≈ 1.2e4) stalls, every trial
-    # step rejected, 1.8 cm inside the clearance (docs/jax.md). 0 disables the update.
+    # Each iteration raises the weight (never lowers it) to nu_dual × max z, so the merit
+    # is exact, and to the least value making the Newton step a descent direction, capped
+    # at nu_max (see _merit_weight). With a fixed weight a solve whose obstacle dual grows
+    # past it (the N = 2 robot meeting the training box at full speed: z ≈ 1.2e4) stalls,
+    # every trial step rejected, 1.8 cm inside the clearance (docs/jax.md). nu_dual = 0
+    # and nu_max = 0 fix the weight at nu.
     nu_dual: float = 2.0
     nu_max: float = 1e10  # cap of the descent rule's weight (see _merit_weight)
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
@@ -437,23 +438,24 @@ class _Problem:
         self.d_rows = N * obs.codes.shape[0]
 
     def f(self, u):
-        U = u.reshape(self.N, 2)
-        return objective(self.w, rollout(self.w, self.x0, U), U, self.goal, self.n, self.opt.temperature)
+        return self.f_and_g(u)[0]
 
     def g(self, u):
+        return self.f_and_g(u)[1]
+
+    def f_and_g(self, u):
+        """The objective and the inequalities g(u) ≥ 0 from one rollout."""
         U = u.reshape(self.N, 2)
         X = rollout(self.w, self.x0, U)
         c, _ = constraint_values(self.w, self.obs, X, U, self.n, self.opt.temperature, self.opt.relax)
         c = jnp.where(self.act, c.reshape(-1), 1.0)  # inactive rows: constant, always satisfied
-        return jnp.concatenate([c, u - self.lo, self.hi - u])
+        f = objective(self.w, X, U, self.goal, self.n, self.opt.temperature)
+        return f, jnp.concatenate([c, u - self.lo, self.hi - u])
 
-    def merit(self, u, s, mu, nu=None):
-        return self.merit_at(u, self.g(u), s, mu, nu)
-
-    def merit_at(self, u, g, s, mu, nu=None):
-        """The ℓ1 merit at u, given g(u)."""
-        nu = self.opt.nu if nu is None else nu
-        return self.f(u) - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(g - s))
+    @staticmethod
+    def merit(f, g, s, mu, nu):
+        """The ℓ1 merit f − μ Σ log s + ν ‖g − s‖₁ at a point with objective f, inequalities g."""
+        return f - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(g - s))
 
     def newton(self, u, s, z, mu, plain=False):
         """(f, g, Δu, Δs) at (u, s, z, μ); ``plain``: no inertia correction (a solution's
@@ -606,14 +608,14 @@ def _iteration(pb: _Problem, st: _State):
         # linearisation underestimates it) takes its slack up to its value, which lowers
         # both the barrier and the residual; without it the curvature of a constraint far
         # from active makes the ℓ1 residual reject the steps that decrease the cost
-        gn = pb.g(un)
+        fn, gn = pb.f_and_g(un)
         sn = jnp.maximum(s + a * ds, gn) if opt.slack_reset else s + a * ds
-        return un, sn, pb.merit_at(un, gn, sn, mu, nu)
+        return un, sn, pb.merit(fn, gn, sn, mu, nu)
 
     us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
     ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
     b = jnp.argmin(ms)
-    m0 = f0 - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(gu - s))
+    m0 = pb.merit(f0, gu, s, mu, nu)
     keep = ms[b] < m0
     alpha = jnp.asarray(opt.alphas, u.dtype)[b]
     u = jnp.where(keep, us[b], u)
