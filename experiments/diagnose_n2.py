@@ -39,7 +39,9 @@ from vhmpc_jax.solvers.ipopt import IpoptMPC
 
 N, N_MAX = 2, 20
 # the solver before the adaptive merit weight: ν fixed at 1e4
-FIXED_WEIGHT = jaxmpc.Options(n_max=N_MAX, nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False)
+FIXED_WEIGHT = jaxmpc.Options(
+    n_max=N_MAX, nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed"
+)
 
 
 def trace_solve(pb: jaxmpc._Problem, U0: np.ndarray):
@@ -50,6 +52,8 @@ def trace_solve(pb: jaxmpc._Problem, U0: np.ndarray):
     out = []
     for _ in range(pb.opt.iters):
         st, (a, keep) = iteration(st)
+        if bool(st.done):  # converged (the "monotone" μ strategy's end)
+            break
         out.append((float(a), bool(keep)))
     return out, st
 

@@ -242,6 +242,50 @@ def test_open_loop_solutions_agree_with_ipopt(train, evaluation, robot):
     assert np.sum(du > 0.02) <= 1, du
 
 
+def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_iterations(
+    train, evaluation, robot
+):
+    # IPOPT's monotone μ rule ends each solve when its scaled KKT error is ≤ 1e-8; the
+    # fixed schedule (μ halved 30 times) reaches the same solutions (tolerance: 1e-6 on the
+    # first control, 1e-8 relative on the cost, both far below the 0.02 / 0.5 %),
+    # in fewer iterations on problems along IPOPT's loops. A converged member is frozen:
+    # a larger iteration budget gives it bit for bit the same solution.
+    solve_batch = jax.jit(
+        jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
+    )
+    fixed = jaxmpc.Options(mu_strategy="fixed")
+    mono, mono_long = jaxmpc.Options(mu_strategy="monotone"), jaxmpc.Options(mu_strategy="monotone", iters=60)
+    for scenario, n, cbf in ((train, 6, False), (evaluation, 12, True)):
+        w = batched.weights(robot, robot.cbf_gamma if cbf else 1.0)
+        probs = _ipopt_problems(scenario, robot, n, cbf, every=20)
+        x0 = jnp.asarray(np.array([p[0] for p in probs]))
+        U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
+        args = (w, _obs(scenario), x0, jnp.asarray(scenario.goal), jnp.int32(n), U0, jnp.zeros((N_MAX, CAP)))
+        a, b, c = (solve_batch(*args, opt) for opt in (fixed, mono, mono_long))
+        assert np.all(np.asarray(a.iterations) == 30)
+        assert np.all(np.asarray(b.feasible)) and np.all(np.asarray(a.feasible))
+        assert np.abs(np.asarray(b.U[:, 0] - a.U[:, 0])).max() <= 1e-6
+        assert np.abs(np.asarray(b.cost / a.cost - 1)).max() <= 1e-8
+        its = np.asarray(b.iterations)
+        assert its.mean() < 15 and its.max() < 30, its
+        assert np.array_equal(np.asarray(c.U), np.asarray(b.U))
+        assert np.array_equal(its, np.asarray(c.iterations))
+
+
+def test_unknown_mu_strategy_is_refused(robot, train):
+    with pytest.raises(ValueError, match="mu_strategy 'adaptive'"):
+        jaxmpc.solve(
+            batched.weights(robot, 1.0),
+            _obs(train),
+            jnp.asarray(train.start),
+            jnp.asarray(train.goal),
+            4,
+            jnp.zeros((N_MAX, 2)),
+            jnp.zeros((N_MAX, CAP)),
+            jaxmpc.Options(mu_strategy="adaptive"),
+        )
+
+
 @pytest.fixture(scope="module")
 def runner(robot):
     st_ = batched.Static(
@@ -368,7 +412,7 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
         assert float(sol.violation[padding]) <= 1e-6, padding
         assert bool(sol.feasible[padding]), padding
     # the stalled solve of a fixed weight is not reported as feasible
-    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False)
+    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed")
     stalled = jax.jit(
         lambda u: jaxmpc.solve(
             w,
@@ -397,7 +441,8 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
         False,
         robot.goal_tolerance,
         robot.collision_tolerance,
-        jaxmpc.Options(n_max=4, iters=8),
+        # reverse mode goes through the iterations: a static count ("fixed" μ schedule)
+        jaxmpc.Options(n_max=4, iters=8, mu_strategy="fixed"),
         early_stop=False,
     )
     p = jax.tree.map(

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     st = batched.static_for(robot, train.time_limit, "fixed")
     one = batched.episode_params(train, robot, None, False, 1)
     fn, n_dev = batched.sharded(robot, st)
-    rates, compile_s, mean_steps = {}, {}, {}
+    rates, compile_s, mean_steps, iters = {}, {}, {}, {}
     for b in batches:
         items = []
         for th, big in pop[: b + (-b) % n_dev] if b <= biggest else []:
@@ -79,13 +79,31 @@ def main(argv: list[str] | None = None) -> int:
             best = min(best, time.perf_counter() - t0)
         rates[b] = b / best
         mean_steps[b] = float(np.mean(np.asarray(trace.steps)[:b]))
-        print(f"JAX batch {b}: {rates[b]:.2f} episodes/s (compile {compile_s[b]:.1f} s)", flush=True)
+        # interior-point iterations: each solve's own, and per control step the most any
+        # member of the batch took (the batch's solve runs that many: vmap of a while loop)
+        its, active = np.asarray(trace.iterations)[:b], np.asarray(trace.active)[:b]
+        iters[b] = {
+            "mean_per_solve": float(its[active].mean()),
+            "p95_per_solve": float(np.percentile(its[active], 95)),
+            "batch_max_per_step_mean": float(its.max(axis=0)[active.any(axis=0)].mean()),
+        }
+        print(
+            f"JAX batch {b}: {rates[b]:.2f} episodes/s (compile {compile_s[b]:.1f} s; iterations per "
+            f"solve {iters[b]['mean_per_solve']:.1f}, batch {iters[b]['batch_max_per_step_mean']:.1f})",
+            flush=True,
+        )
     best_b = max(rates, key=rates.get)
     best_rate = rates[best_b]
     # Arithmetic of one episode (the jaxpr's flops with the loops' trip counts, see
     # vhmpc_jax.flops) at the best batch's mean number of control steps.
     single = jax.tree.map(lambda a: jnp.asarray(a)[None], one)
-    flops_episode = flops.count(batched.batched_episodes(robot, st), single, while_trips=mean_steps[best_b])
+    # The solver's while loop at the mean iterations per solve: the arithmetic an episode
+    # needs; at the batch's per-step maximum, what the batched run executed.
+    ep_fn = batched.batched_episodes(robot, st)
+    it_b = iters[best_b]
+    steps_b = mean_steps[best_b]
+    flops_episode = flops.count(ep_fn, single, while_trips=(steps_b, it_b["mean_per_solve"]))
+    flops_executed = flops.count(ep_fn, single, while_trips=(steps_b, it_b["batch_max_per_step_mean"]))
     peak = flops.cpu_peak_flops()
     achieved = flops_episode * best_rate
     result = {
@@ -97,7 +115,10 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "projected_search_s": PAPER_EVALUATIONS / best_rate,
         "flops_per_episode": flops_episode,
+        "flops_per_episode_executed": flops_executed,
         "mean_steps_per_episode": mean_steps,
+        "interior_point_iterations": iters,
+        "solver_options": st.solver._asdict(),
         "achieved_flops_per_s": achieved,
         "cpu_peak": peak,
         "fraction_of_peak": achieved / peak["peak_fp64_flops"] if jax.default_backend() == "cpu" else None,

@@ -223,6 +223,19 @@ def tuner(individuals: int, seed: int) -> dict:
             "spearman": spearman(a, b),
             "max_rel_diff": float(np.max(np.abs(np.subtract(b, a)) / np.abs(a))),
         }
+    # whether each individual reaches the goal, by both loops; those on which they disagree
+    reached = [
+        (bool(a["reached_goal"]), bool(b.summary["reached_goal"])) for a, b in zip(ip, eps, strict=True)
+    ]
+    out["reached_goal"] = {
+        "ipopt": sum(a for a, _ in reached),
+        "jax": sum(b for _, b in reached),
+        "disagreements": [
+            {"threshold": float(t), "large_horizon": int(h), "ipopt": a, "jax": b}
+            for t, h, (a, b) in zip(thresholds, larges, reached, strict=True)
+            if a != b
+        ],
+    }
     out["targets"] = {
         f"spearman {k} >= 0.95": out[k]["spearman"] >= 0.95 for k in ("real_time_fun", "safe_fun")
     }

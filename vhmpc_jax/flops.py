@@ -7,9 +7,10 @@ closed loop. This walks the jaxpr instead:
 - elementwise arithmetic and transcendentals: one flop per output element; reductions:
   one per input element; data movement (slices, gathers, broadcasts, selects of whole
   arrays counted as elementwise) as listed in ``FREE`` costs nothing;
-- ``scan``: its length times its body; ``while``: ``while_trips`` times its body (the
-  caller says how many trips the loop it times made; nested whiles count once unless
-  their trip count is given); ``cond``: its cheapest branch (the common case in this
+- ``scan``: its length times its body; ``while``: its trip count times its body (the
+  caller says how many trips the loops it times made: ``while_trips`` is one number for
+  the outermost whiles, or one per level of while nesting; deeper whiles count once);
+  ``cond``: its cheapest branch (the common case in this
   project: the inertia bracket runs only in the solver's rare indefinite iterations).
 
 An estimate of the arithmetic the program asks for, not of what XLA executes after
@@ -73,7 +74,9 @@ def _sub(params: dict):
     return None
 
 
-def count_jaxpr(jaxpr, while_trips: float = 1.0, _depth: int = 0) -> float:
+def count_jaxpr(jaxpr, while_trips: float | tuple[float, ...] = 1.0, _depth: int = 0) -> float:
+    """Flops of a jaxpr; ``_depth`` counts the while loops it is nested in."""
+    trips_by_level = (while_trips,) if isinstance(while_trips, int | float) else tuple(while_trips)
     total = 0.0
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
@@ -84,14 +87,14 @@ def count_jaxpr(jaxpr, while_trips: float = 1.0, _depth: int = 0) -> float:
             k = math.prod(lhs[i] for i in lc) if lc else 1
             total += 2.0 * _size(eqn.outvars[0].aval) * k
         elif name == "scan":
-            total += p["length"] * count_jaxpr(p["jaxpr"].jaxpr, while_trips, _depth + 1)
+            total += p["length"] * count_jaxpr(p["jaxpr"].jaxpr, while_trips, _depth)
         elif name == "while":
-            trips = while_trips if _depth == 0 else 1.0
+            trips = trips_by_level[_depth] if _depth < len(trips_by_level) else 1.0
             body = count_jaxpr(p["body_jaxpr"].jaxpr, while_trips, _depth + 1)
             cond = count_jaxpr(p["cond_jaxpr"].jaxpr, while_trips, _depth + 1)
             total += trips * (body + cond)
         elif name == "cond":
-            total += min(count_jaxpr(b.jaxpr, while_trips, _depth + 1) for b in p["branches"])
+            total += min(count_jaxpr(b.jaxpr, while_trips, _depth) for b in p["branches"])
         elif _sub(p) is not None:
             total += count_jaxpr(_sub(p), while_trips, _depth)
         elif name in REDUCE:
@@ -103,7 +106,7 @@ def count_jaxpr(jaxpr, while_trips: float = 1.0, _depth: int = 0) -> float:
     return total
 
 
-def count(fn, *args, while_trips: float = 1.0) -> float:
+def count(fn, *args, while_trips: float | tuple[float, ...] = 1.0) -> float:
     """Flops of ``fn(*args)`` (see the module docstring for what is counted)."""
     closed = jax.make_jaxpr(fn)(*args)
     return count_jaxpr(closed.jaxpr, while_trips)

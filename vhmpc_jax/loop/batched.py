@@ -71,6 +71,7 @@ class Trace(NamedTuple):
     nu: jax.Array  # (S,) the horizon before rounding (a horizon policy's output; = horizon for the rules)
     residual: jax.Array  # (S,) each solve's jaxmpc.Solution.residual (0 unless differentiable)
     infeasible: jax.Array  # (S,) bool: a solve whose jaxmpc.Solution.feasible is False
+    iterations: jax.Array  # (S,) int32: each solve's interior-point iterations (0 where none)
 
 
 class HorizonInputs(NamedTuple):
@@ -280,6 +281,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
             jnp.where(solve_now, nu, 0.0),
             jnp.where(solve_now, sol.residual, 0.0),
             solve_now & ~sol.feasible,
+            jnp.where(solve_now, sol.iterations, 0).astype(jnp.int32),
         )
         return new, rec
 
@@ -315,7 +317,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
     else:
         final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
-    ts, xs, us, ns, status, active, viol, nus, res, infeas = recs
+    ts, xs, us, ns, status, active, viol, nus, res, infeas, iters = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
         ts,
@@ -334,6 +336,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         nus,
         res,
         infeas,
+        iters,
     )
 
 

@@ -89,6 +89,7 @@ class Solution(NamedTuple):
     # max |Δu| of a Newton step at the solution (Options.differentiable only, else 0): the
     # derivatives are those of a solution only where it is small; above diff_tol they are 0
     residual: jax.Array | float = 0.0
+    iterations: jax.Array | int = 0  # () interior-point iterations taken (Options.iters when "fixed")
 
 
 def step(w: Weights, x, u):
@@ -179,6 +180,7 @@ class StageModel(NamedTuple):
     H: jax.Array  # (N, 5, 5) ∇² of the Lagrangian's stage term, dynamics curvature included
     gN: jax.Array  # (3,) ∂f/∂x_N (terminal cost at n = N)
     HN: jax.Array  # (3, 3) its Hessian
+    gl: jax.Array  # (N, 2) ∂(f − zᵀc)/∂u_k through the rollout: the condensed ∇f − Jᵀz
 
 
 def stage_model(
@@ -229,6 +231,7 @@ def stage_model(
         return lx + a.T @ p_next, p_next
 
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
+    gl = ly[:, 3:] + jnp.einsum("kxu,kx->ku", B, p_next)
 
     def stage_lagrangian(y, mk, ck_scale, zk, pk):
         f1, ck, lk = parts(y)
@@ -247,6 +250,7 @@ def stage_model(
         H=H,
         gN=tk[-1] * phi_x[-1],
         HN=tk[-1] * phi_xx,
+        gl=gl,
     )
 
 
@@ -358,6 +362,18 @@ class Options(NamedTuple):
     nu_dual: float = 2.0
     nu_max: float = 1e10  # cap of the descent rule's weight (see _merit_weight)
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
+    # "fixed": μ ← max(mu_factor·μ, mu_min) after every iteration, `iters` of them (the
+    # default; a static trip count, so reverse-mode autodiff can go through the solve).
+    # "monotone": IPOPT's Fiacco–McCormick rule: μ ← max(mu_min, min(κ_μ μ, μ^θ_μ)) once
+    # the barrier problem's scaled KKT error E_μ is ≤ κ_ε μ; the solve ends when E_0 ≤ tol,
+    # when every trial step is rejected at mu_min, or after `iters` iterations (a while
+    # loop: under vmap the batch runs until its last member is done, the others frozen).
+    # Reverse-mode autodiff through the iterations needs "fixed" (or differentiable=True).
+    mu_strategy: str = "monotone"
+    kappa_eps: float = 10.0
+    kappa_mu: float = 0.2
+    theta_mu: float = 1.5
+    tol: float = 1e-8
     reg: float = 1e-6
     reg_indefinite: float = 10.0
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.02)
@@ -403,7 +419,7 @@ def solve(
     if opt.differentiable:
         # the iterations see constants only: no tangents through the loop
         nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0))
-        u, s, z, mu = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm)
+        u, s, z, mu, its = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm)
         du = _Problem(w, obs, x0, goal, n, opt, N).newton(u, s, z, mu, plain=True)[2]
         # over the stages in use: a padded stage's control has no cost, a near-singular
         # block (only the bounds' barrier) and no effect on the plan's first control
@@ -412,7 +428,7 @@ def solve(
         # the value of u, the derivative of the step (none where the iterations stalled)
         u = u + jnp.where(residual < opt.diff_tol, du - jax.lax.stop_gradient(du), 0.0)
     else:
-        u, s, z, mu = _iterate(_Problem(w, obs, x0, goal, n, opt, N), U0, z0, warm)
+        u, s, z, mu, its = _iterate(_Problem(w, obs, x0, goal, n, opt, N), U0, z0, warm)
         residual = jnp.zeros((), u.dtype)
     U = u.reshape(N, 2)
     X = rollout(w, x0, U)
@@ -423,7 +439,7 @@ def solve(
     ok = jnp.all(jnp.isfinite(U)) & jnp.isfinite(cost)
     in_box = jnp.all((U >= w.u_min - BOX_TOL) & (U <= w.u_max + BOX_TOL))
     feasible = ok & (violation <= FEASIBLE_TOL) & in_box
-    return Solution(X, U, lam, cost, violation, ok, feasible=feasible, residual=residual)
+    return Solution(X, U, lam, cost, violation, ok, feasible=feasible, residual=residual, iterations=its)
 
 
 class _Problem:
@@ -460,16 +476,43 @@ class _Problem:
     def newton(self, u, s, z, mu, plain=False):
         """(f, g, Δu, Δs) at (u, s, z, μ); ``plain``: no inertia correction (a solution's
         system is positive definite), for the differentiated step."""
-        step = self._riccati_step if self.opt.linear_solver == "riccati" else self._dense_step
-        return step(u, s, z, mu, plain)
+        f, gu, _, model = self.linearize(u, z)
+        return (f, gu, *self.step(model, gu, u, s, z, mu, plain))
 
-    def _dense_step(self, u, s, z, mu, plain):
+    def linearize(self, u, z):
+        """(f, g, ∇_u L, model) at (u, z): the objective, the inequalities, the gradient of
+        the Lagrangian f − zᵀg in the controls (box rows included) and the linear solver's
+        model of the problem (:class:`StageModel` or :class:`Derivatives`)."""
         w, obs, x0, goal, n, opt, N = self.w, self.obs, self.x0, self.goal, self.n, self.opt, self.N
-        lo, hi, d_rows = self.lo, self.hi, self.d_rows
+        zs = z[: self.d_rows].reshape(N, -1)
+        box = z[self.d_rows : -2 * N] - z[-2 * N :]  # the box rows' duals: ∇(u − lo) = I, ∇(hi − u) = −I
+        if opt.linear_solver == "riccati":
+            sm = stage_model(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
+            c, f, gl = sm.c.reshape(-1), sm.f, sm.gl.reshape(-1) - box
+            model = sm
+        else:
+            d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
+            c, f, gl, model = d.c, d.f, d.grad_f - d.J.T @ z[: self.d_rows] - box, d
+        return f, jnp.concatenate([c, u - self.lo, self.hi - u]), gl, model
+
+    def step(self, model, gu, u, s, z, mu, plain=False):
+        """The Newton step (Δu, Δs) at (u, s, z, μ) from the model of :meth:`linearize`."""
+        if self.opt.linear_solver == "riccati":
+            return self._riccati_step(model, gu, s, z, mu, plain)
+        return self._dense_step(model, gu, u, s, z, mu, plain)
+
+    def kkt_error(self, gl, gu, s, z, mu):
+        """IPOPT's scaled error E_μ of the barrier problem's KKT conditions (E_0: the
+        problem's): max(‖∇L‖∞/s_d, ‖g − s‖∞, ‖Sz − μ‖∞/s_d), s_d = max(1, ‖z‖₁/(100 m))."""
+        sd = jnp.maximum(1.0, jnp.sum(z) / (100.0 * z.shape[0]))
+        return jnp.maximum(
+            jnp.maximum(jnp.max(jnp.abs(gl)) / sd, jnp.max(jnp.abs(gu - s))),
+            jnp.max(jnp.abs(s * z - mu)) / sd,
+        )
+
+    def _dense_step(self, d: Derivatives, gu, u, s, z, mu, plain):
+        opt, N = self.opt, self.N
         eye = jnp.eye(2 * N, dtype=u.dtype)
-        zs = z[:d_rows].reshape(N, -1)
-        d = derivatives(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
-        gu = jnp.concatenate([d.c, u - lo, hi - u])
         J = jnp.concatenate([d.J, eye, -eye])
         W = d.hess_l  # the bound rows are linear: no Hessian term from their duals
         sig = z / s
@@ -487,14 +530,11 @@ class _Problem:
         K = K + shift * eye
         rhs = -d.grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
-        return d.f, gu, du, J @ du + (gu - s)
+        return du, J @ du + (gu - s)
 
-    def _riccati_step(self, u, s, z, mu, plain):
-        w, obs, x0, goal, n, opt, N = self.w, self.obs, self.x0, self.goal, self.n, self.opt, self.N
-        lo, hi, d_rows, nu_ = self.lo, self.hi, self.d_rows, 2 * N
-        zs = z[:d_rows].reshape(N, -1)
-        sm = stage_model(w, obs, x0, goal, n, u.reshape(N, 2), zs, opt.temperature, opt.relax)
-        gu = jnp.concatenate([sm.c.reshape(-1), u - lo, hi - u])
+    def _riccati_step(self, sm: StageModel, gu, s, z, mu, plain):
+        opt, N, d_rows, nu_ = self.opt, self.N, self.d_rows, 2 * self.N
+        dt = s.dtype
         sig = z / s
         r = mu / s - sig * (gu - s)
         sc, slo, shi = sig[:d_rows].reshape(N, -1), sig[d_rows:-nu_].reshape(N, 2), sig[-nu_:].reshape(N, 2)
@@ -517,20 +557,17 @@ class _Problem:
         def negatives(delta):
             return riccati(As, Bs, Qs, qs, HN, gN, delta)[2]
 
-        neg_0 = jax.vmap(negatives)(jnp.asarray([-opt.reg, 0.0], u.dtype))
+        neg_0 = jax.vmap(negatives)(jnp.asarray([-opt.reg, 0.0], dt))
         pd_reg, pd0 = neg_0[0] == 0, neg_0[1] == 0
 
         def bracket():
-            coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=u.dtype)
+            coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=dt)
             neg_c = jax.vmap(negatives)(coarse)
             j = jnp.argmax(neg_c == 0)  # the first positive definite shift
             found = jnp.any(neg_c == 0)
             upper = jnp.where(found, coarse[j], 2.0 * coarse[-1])
             lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
-            fine = (
-                lower
-                + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=u.dtype) / opt.inertia_fine
-            )
+            fine = lower + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=dt) / opt.inertia_fine
             neg_f = jax.vmap(negatives)(fine)
             return jnp.where(found, fine[jnp.argmax(neg_f == 0)], upper)
 
@@ -540,7 +577,7 @@ class _Problem:
             # A collective over the batch gives an unbatched predicate, so this is a real
             # branch under vmap, not a select that computes both sides.
             anyone = jax.lax.pmax((~pd0).astype(jnp.int32), opt.batch_axis) > 0
-            minus_lmin = jax.lax.cond(anyone, bracket, lambda: jnp.zeros((), u.dtype))
+            minus_lmin = jax.lax.cond(anyone, bracket, lambda: jnp.zeros((), dt))
         shift = jnp.where(pd_reg, 0.0, jnp.where(pd0, opt.reg, opt.reg_indefinite + minus_lmin))
         return self._lq_step(sm, gu, s, Q, q, shift)
 
@@ -549,7 +586,7 @@ class _Problem:
         dX, dU = lq_forward(K, k, sm.A, sm.B)
         du = dU.reshape(-1)
         dc = jnp.einsum("kcy,ky->kc", sm.Cy, jnp.concatenate([dX, dU], axis=1)).reshape(-1)
-        return sm.f, gu, du, jnp.concatenate([dc, du, -du]) + (gu - s)
+        return du, jnp.concatenate([dc, du, -du]) + (gu - s)
 
 
 class _State(NamedTuple):
@@ -560,6 +597,7 @@ class _State(NamedTuple):
     z: jax.Array
     mu: jax.Array
     nu: jax.Array
+    done: jax.Array | bool = False  # E_0 ≤ tol (the "monotone" strategy's end), then frozen
 
 
 def _start(pb: _Problem, U0, z0, warm) -> _State:
@@ -571,7 +609,7 @@ def _start(pb: _Problem, U0, z0, warm) -> _State:
     z = jnp.concatenate([zc, jnp.zeros(4 * N)])
     mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
     z = jnp.maximum(z, mu / s)
-    return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype))
+    return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False))
 
 
 def _merit_weight(pb: _Problem, u, s, z, mu, gu, du, ds):
@@ -586,11 +624,26 @@ def _merit_weight(pb: _Problem, u, s, z, mu, gu, du, ds):
     return jnp.maximum(opt.nu_dual * jnp.max(z), jnp.minimum(need, opt.nu_max))
 
 
+def _monotone_mu(pb: _Problem, gl, gu, s, z, mu):
+    """IPOPT's monotone barrier update at the current iterate: while E_μ ≤ κ_ε μ (at most
+    twice per iteration), μ ← max(mu_min, min(κ_μ μ, μ^θ_μ))."""
+    opt = pb.opt
+    for _ in range(2):
+        solved = (pb.kkt_error(gl, gu, s, z, mu) <= opt.kappa_eps * mu) & (mu > opt.mu_min)
+        mu = jnp.where(solved, jnp.maximum(opt.mu_min, jnp.minimum(opt.kappa_mu * mu, mu**opt.theta_mu)), mu)
+    return mu
+
+
 def _iteration(pb: _Problem, st: _State):
     """One interior-point iteration: the next iterate, and (step length taken, accepted)."""
     opt = pb.opt
-    u, s, z, mu, nu = st
-    f0, gu, du, ds = pb.newton(u, s, z, mu)
+    u, s, z, mu, nu, _ = st
+    f0, gu, gl, model = pb.linearize(u, z)
+    done = jnp.asarray(False)
+    if opt.mu_strategy == "monotone":
+        done = pb.kkt_error(gl, gu, s, z, 0.0) <= opt.tol
+        mu = _monotone_mu(pb, gl, gu, s, z, mu)
+    du, ds = pb.step(model, gu, u, s, z, mu)
     nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, u, s, z, mu, gu, du, ds)))
     sig = z / s
     dz = mu / s - z - sig * ds
@@ -621,11 +674,35 @@ def _iteration(pb: _Problem, st: _State):
     u = jnp.where(keep, us[b], u)
     s = jnp.where(keep, ss[b], s)
     z = jnp.where(keep, z + alpha * a_z * dz, z)
-    mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
-    return _State(u, s, z, mu, nu), (alpha * a_s, keep)
+    if opt.mu_strategy == "fixed":
+        mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
+        stalled = jnp.asarray(False)
+    else:
+        # Every trial step rejected at the final μ: the next iteration would compute the
+        # same step from the same iterate (and the same merit weight), so the solve ends
+        # here, as it would after any number of further iterations (E_0 stays a little
+        # above tol where rounding limits the merit's decrease).
+        stalled = ~keep & (mu <= opt.mu_min)
+    new = _State(u, s, z, mu, nu, done | stalled)
+    # a converged iterate stays as it is (only its flag is set)
+    new = jax.tree.map(lambda a, b: jnp.where(done, a, b), st._replace(done=done), new)
+    return new, (alpha * a_s, keep & ~done)
 
 
 def _iterate(pb: _Problem, U0, z0, warm):
-    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)."""
-    st = jax.lax.fori_loop(0, pb.opt.iters, lambda i, st: _iteration(pb, st)[0], _start(pb, U0, z0, warm))
-    return st.u, st.s, st.z, st.mu
+    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)
+    and the number of iterations."""
+    opt = pb.opt
+    st0 = _start(pb, U0, z0, warm)
+    if opt.mu_strategy == "fixed":
+        st = jax.lax.fori_loop(0, opt.iters, lambda i, st: _iteration(pb, st)[0], st0)
+        its = jnp.asarray(opt.iters)
+    elif opt.mu_strategy == "monotone":
+        its, st = jax.lax.while_loop(
+            lambda c: (c[0] < opt.iters) & ~c[1].done,
+            lambda c: (c[0] + 1, _iteration(pb, c[1])[0]),
+            (jnp.asarray(0), st0._replace(done=jnp.asarray(False))),
+        )
+    else:
+        raise ValueError(f"Options.mu_strategy {opt.mu_strategy!r}: expected 'fixed' or 'monotone'")
+    return st.u, st.s, st.z, st.mu, its
