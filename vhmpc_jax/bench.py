@@ -82,10 +82,17 @@ def main(argv: list[str] | None = None) -> int:
         # interior-point iterations: each solve's own, and per control step the most any
         # member of the batch took (the batch's solve runs that many: vmap of a while loop)
         its, active = np.asarray(trace.iterations)[:b], np.asarray(trace.active)[:b]
+        reached = np.asarray(trace.reached_goal)[:b]
         iters[b] = {
             "mean_per_solve": float(its[active].mean()),
             "p95_per_solve": float(np.percentile(its[active], 95)),
             "batch_max_per_step_mean": float(its.max(axis=0)[active.any(axis=0)].mean()),
+            # per episode: what a member needs, and what its batch ran (the sum over steps
+            # of the batch's slowest member), also for the members that reach the goal only
+            "member_per_episode_mean": float(its.sum(axis=1).mean()),
+            "batch_per_episode": int(its.max(axis=0).sum()),
+            "batch_per_episode_reached_only": int(its[reached].max(axis=0).sum()) if reached.any() else 0,
+            "timed_out_or_collided": int((~reached).sum()),
         }
         print(
             f"JAX batch {b}: {rates[b]:.2f} episodes/s (compile {compile_s[b]:.1f} s; iterations per "
