@@ -330,6 +330,49 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         )
 
 
+def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
+    # Six episodes through two lanes (one per device on two devices, so each lane takes
+    # three episodes in turn): every episode must be the batched loop's, step for step
+    # (tolerance 1e-6 m / 1e-6 in the controls: the two batch differently, so their
+    # float64 rounding differs; converged solves agree far below that), with the same
+    # horizons, iterations, number of solves and outcome.
+    from vhmpc_jax.loop import pool
+
+    jobs = (
+        (train, ControllerSpec(None)),
+        (evaluation, ControllerSpec(10, cbf=True)),
+        (train, ControllerSpec(2)),
+    )
+    eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
+    ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
+    st_ = batched.Static(
+        steps=300,
+        n_max=N_MAX,
+        n_min=2,
+        last_rule=False,
+        goal_tolerance=robot.goal_tolerance,
+        collision_tolerance=robot.collision_tolerance,
+        solver=jaxmpc.Options(),
+    )
+    order = [0, 1, 2, 2, 0, 1]
+    got = pool.make_pool_runner(robot, st_, 2)(
+        jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order]))
+    )
+    for j, i in enumerate(order):
+        act = np.asarray(ref.active[i])
+        assert np.array_equal(np.asarray(got.active[j]), act), j
+        for field, tol in (("x", 1e-6), ("u", 1e-6)):
+            diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
+            assert diff.max() <= tol, (field, j, diff.max())
+        for field in ("horizon", "iterations"):
+            assert np.array_equal(
+                np.asarray(getattr(got, field)[j])[act], np.asarray(getattr(ref, field)[i])[act]
+            )
+        for field in ("steps", "reached_goal", "collided", "timed_out"):
+            assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
+        assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
+
+
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
     # The real-time plant mode: each solve lasts the timing model's τ(N), the plant moves
     # under the previous command meanwhile, the warm start is not shifted. The reference

@@ -2,10 +2,13 @@
 
 Training scenario, fixed plant mode, Algorithm 1 over a tuner-like population: the
 (threshold, expanded horizon) of each episode drawn over the paper's decision space
-(``--seed``), the same individuals for both solvers. For each batch size the batched JAX
-loop (sharded over every device; on a CPU one per core) is compiled once (timed:
-``compile_s``) and then run ``--repeats`` times (best time kept); the IPOPT reference
-runs ``--ipopt-episodes`` of the individuals one after another in the same process.
+(``--seed``), the same individuals for both solvers. For each batch size the JAX
+evaluator (a batch of that many episodes through the pool of lanes of
+:mod:`vhmpc_jax.loop.pool`, over every device; on a CPU one per core) is compiled once
+(timed: ``compile_s``) and then run ``--repeats`` times (best time kept), and so is the
+lockstep batch (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step
+together) for comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
+individuals one after another in the same process.
 Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``,
 ``ratio_vs_ipopt`` (best batch over IPOPT), ``compile_s``, ``peak_rss_mb``,
 ``projected_search_s`` (10,050 evaluations at the best rate), ``flops_per_episode``
@@ -29,7 +32,7 @@ from vhmpc_jax import flops
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
-from vhmpc_jax.loop import batched
+from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 
 PAPER_EVALUATIONS = 10_050
@@ -42,6 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--ipopt-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0, help="seed of the benchmark population")
+    ap.add_argument(
+        "--lanes",
+        type=int,
+        default=None,
+        help="the pool's lanes (default: vhmpc_jax.loop.pool.default_lanes)",
+    )
+    ap.add_argument("--no-lockstep", action="store_true", help="measure the pool only")
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
     robot = load_robot()
@@ -63,40 +73,66 @@ def main(argv: list[str] | None = None) -> int:
     one = batched.episode_params(train, robot, None, False, 1)
     fn, n_dev = batched.sharded(robot, st)
     rates, compile_s, mean_steps, iters = {}, {}, {}, {}
+    lock_rates, lock_compile, lanes_used = {}, {}, {}
     for b in batches:
         items = []
         for th, big in pop[: b + (-b) % n_dev] if b <= biggest else []:
             rule = robot.with_rule(th, int(big)).horizon_rule
             items.append(batched.with_rule(one, rule.k, rule.large_per_size))
         params = jax.tree.map(jnp.asarray, batched.stack(items))
+        # the evaluator: the pool of lanes without lockstep
+        lanes_used[b] = args.lanes or pool.default_lanes(b)
+        runner = pool.make_pool_runner(robot, st, lanes_used[b])
         t0 = time.perf_counter()
-        compiled = fn.lower(params).compile()
-        compile_s[b] = time.perf_counter() - t0
+        jax.block_until_ready(runner(params, b))  # compiles, then runs once
+        first = time.perf_counter() - t0
         best = float("inf")
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            trace = jax.block_until_ready(compiled(params))
+            trace = jax.block_until_ready(runner(params, b))
             best = min(best, time.perf_counter() - t0)
+        compile_s[b] = max(0.0, first - best)
         rates[b] = b / best
-        mean_steps[b] = float(np.mean(np.asarray(trace.steps)[:b]))
-        # interior-point iterations: each solve's own, and per control step the most any
-        # member of the batch took (the batch's solve runs that many: vmap of a while loop)
-        its, active = np.asarray(trace.iterations)[:b], np.asarray(trace.active)[:b]
-        reached = np.asarray(trace.reached_goal)[:b]
+        mean_steps[b] = float(np.mean(np.asarray(trace.steps)))
+        its, active = np.asarray(trace.iterations), np.asarray(trace.active)
+        reached = np.asarray(trace.reached_goal)
         iters[b] = {
             "mean_per_solve": float(its[active].mean()),
             "p95_per_solve": float(np.percentile(its[active], 95)),
-            "batch_max_per_step_mean": float(its.max(axis=0)[active.any(axis=0)].mean()),
-            # per episode: what a member needs, and what its batch ran (the sum over steps
-            # of the batch's slowest member), also for the members that reach the goal only
             "member_per_episode_mean": float(its.sum(axis=1).mean()),
-            "batch_per_episode": int(its.max(axis=0).sum()),
-            "batch_per_episode_reached_only": int(its[reached].max(axis=0).sum()) if reached.any() else 0,
             "timed_out_or_collided": int((~reached).sum()),
         }
         print(
-            f"JAX batch {b}: {rates[b]:.2f} episodes/s (compile {compile_s[b]:.1f} s; iterations per "
-            f"solve {iters[b]['mean_per_solve']:.1f}, batch {iters[b]['batch_max_per_step_mean']:.1f})",
+            f"JAX pool, batch {b}, {lanes_used[b]} lanes: {rates[b]:.2f} episodes/s "
+            f"(compile {compile_s[b]:.1f} s; iterations per solve {iters[b]['mean_per_solve']:.1f})",
+            flush=True,
+        )
+        if args.no_lockstep:
+            continue
+        # the lockstep batch (every member's control step together), for comparison
+        t0 = time.perf_counter()
+        compiled = fn.lower(params).compile()
+        lock_compile[b] = time.perf_counter() - t0
+        best = float("inf")
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            lock = jax.block_until_ready(compiled(params))
+            best = min(best, time.perf_counter() - t0)
+        lock_rates[b] = b / best
+        # per control step the most iterations any member took (the batch's solve runs that
+        # many: vmap of a while loop); per episode what its batch ran (the sum over steps of
+        # the slowest member's), also for the members that reach the goal only
+        its, reached = np.asarray(lock.iterations)[:b], np.asarray(lock.reached_goal)[:b]
+        iters[b] |= {
+            "lockstep_batch_max_per_step_mean": float(its.max(axis=0)[its.any(axis=0)].mean()),
+            "lockstep_batch_per_episode": int(its.max(axis=0).sum()),
+            "lockstep_batch_per_episode_reached_only": int(its[reached].max(axis=0).sum())
+            if reached.any()
+            else 0,
+        }
+        print(
+            f"JAX lockstep batch {b}: {lock_rates[b]:.2f} episodes/s (compile {lock_compile[b]:.1f} s; "
+            f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
             flush=True,
         )
     best_b = max(rates, key=rates.get)
@@ -110,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     it_b = iters[best_b]
     steps_b = mean_steps[best_b]
     flops_episode = flops.count(ep_fn, single, while_trips=(steps_b, it_b["mean_per_solve"]))
-    flops_executed = flops.count(ep_fn, single, while_trips=(steps_b, it_b["batch_max_per_step_mean"]))
+    lock_trips = it_b.get("lockstep_batch_max_per_step_mean")
+    flops_lockstep = flops.count(ep_fn, single, while_trips=(steps_b, lock_trips)) if lock_trips else None
     peak = flops.cpu_peak_flops()
     achieved = flops_episode * best_rate
     result = {
@@ -122,7 +159,10 @@ def main(argv: list[str] | None = None) -> int:
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "projected_search_s": PAPER_EVALUATIONS / best_rate,
         "flops_per_episode": flops_episode,
-        "flops_per_episode_executed": flops_executed,
+        "lockstep_flops_per_episode_executed": flops_lockstep,
+        "pool_lanes": lanes_used,
+        "lockstep_episodes_per_s": lock_rates,
+        "lockstep_compile_s": lock_compile,
         "mean_steps_per_episode": mean_steps,
         "interior_point_iterations": iters,
         "solver_options": st.solver._asdict(),

@@ -205,11 +205,15 @@ def tuner(individuals: int, seed: int) -> dict:
     thresholds = rng.uniform(0.2, 3.0, individuals)
     larges = rng.integers(2, 21, individuals)
     rules = [robot.with_rule(t, int(h)).horizon_rule for t, h in zip(thresholds, larges, strict=True)]
+    # through the pool of lanes, as the tuner's JAX evaluator runs them
+    from vhmpc_jax.loop import pool
+
     eps = batched.run_scenarios(
         robot,
         [(train, None, False)] * individuals,
         capacity=CAPACITY,
         rules=[(r.k, r.large_per_size) for r in rules],
+        lanes=pool.default_lanes(individuals),
     )
     ip = [
         run_episode(train, robot.with_rule(t, int(h)), ControllerSpec(None)).summary

@@ -175,45 +175,78 @@ def _hold(x, u, duration, T: float, substeps: int):
     return jax.lax.fori_loop(0, substeps, body, x)
 
 
-def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None) -> Trace:
-    """Run one closed-loop episode (fixed or real-time plant mode); pure, jit- and vmap-able.
+class Carry(NamedTuple):
+    """The closed loop's state between control steps."""
 
-    ``policy(theta, HorizonInputs) -> ν`` (static callable; ``theta`` traced) replaces
-    Algorithm 1 and the fixed horizon: ν is clipped to [N_min, N_max]; the solver gets ν
-    itself under a relaxed horizon (``st.solver.temperature`` > 0) and round(ν) otherwise.
-    """
-    w = weights(robot, p.gamma)
-    obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
-    N, C = st.n_max, p.codes.shape[0]
-    T = robot.period
-    sizes = obstacle_sizes(jnp, p.codes, p.params)
-    dtype = p.start.dtype
+    t: jax.Array
+    x: jax.Array
+    u_applied: jax.Array
+    U: jax.Array
+    lam: jax.Array
+    n_prev: jax.Array
+    has_prev: jax.Array
+    prev_dist: jax.Array
+    done: jax.Array
+    reached: jax.Array
+    collided: jax.Array
+    steps: jax.Array
 
-    class Carry(NamedTuple):
-        t: jax.Array
-        x: jax.Array
-        u_applied: jax.Array
-        U: jax.Array
-        lam: jax.Array
-        n_prev: jax.Array
-        has_prev: jax.Array
-        prev_dist: jax.Array
-        done: jax.Array
-        reached: jax.Array
-        collided: jax.Array
-        steps: jax.Array
 
-    def body(c: Carry, i):
-        t = c.t
+class StepProblem(NamedTuple):
+    """What one control step solves: the horizon, the warm start, and whether it solves."""
+
+    solve_now: jax.Array
+    at_goal: jax.Array
+    out_of_time: jax.Array
+    dist: jax.Array
+    n: jax.Array  # the integer horizon
+    nu: jax.Array  # the horizon before rounding
+    n_solver: jax.Array  # what the solver gets (ν under a relaxed horizon, else n)
+    Ug: jax.Array
+    lam_g: jax.Array
+
+
+class Loop:
+    """One episode's control step, in two halves around the solve: :meth:`prepare` (goal
+    check, time limit, Algorithm 1 or the policy, warm start) and :meth:`finish` (the
+    command, the plant, the collision check, the step's record). :func:`episode` runs them
+    around :func:`jaxmpc.solve`; :mod:`vhmpc_jax.loop.pool` around single iterations."""
+
+    def __init__(self, robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None):
+        self.robot, self.st, self.p, self.policy, self.theta = robot, st, p, policy, theta
+        self.w = weights(robot, p.gamma)
+        self.obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
+        self.sizes = obstacle_sizes(jnp, p.codes, p.params)
+
+    def init(self) -> Carry:
+        st, p = self.st, self.p
+        N, C, dtype = st.n_max, p.codes.shape[0], p.start.dtype
+        return Carry(
+            t=jnp.zeros((), dtype),
+            x=p.start,
+            u_applied=jnp.zeros(2, dtype),
+            U=jnp.zeros((N, 2), dtype),
+            lam=jnp.zeros((N, C), dtype),
+            n_prev=jnp.asarray(st.n_min, jnp.int32),
+            has_prev=jnp.asarray(False),
+            prev_dist=jnp.full((C,), -jnp.inf, dtype),
+            done=jnp.asarray(False),
+            reached=jnp.asarray(False),
+            collided=jnp.asarray(False),
+            steps=jnp.asarray(0, jnp.int32),
+        )
+
+    def prepare(self, c: Carry) -> StepProblem:
+        st, p, N = self.st, self.p, self.st.n_max
         at_goal = jnp.linalg.norm(c.x - p.goal) <= st.goal_tolerance
-        out_of_time = t >= p.time_limit - 1e-9
+        out_of_time = c.t >= p.time_limit - 1e-9
         solve_now = ~c.done & ~at_goal & ~out_of_time
         dist = _distances(p, c.x)
         n_var = algorithm1(
             jnp,
             dist,
             c.prev_dist,
-            sizes,
+            self.sizes,
             p.valid,
             p.k,
             p.large_per_size,
@@ -222,10 +255,10 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
             last=st.last_rule,
         )
         n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
-        nu = n.astype(dtype)
-        if policy is not None:
-            inputs = HorizonInputs(dist, c.prev_dist, sizes, _headings(p, c.x), p.valid)
-            nu = jnp.clip(policy(theta, inputs), st.n_min, st.n_max)
+        nu = n.astype(p.start.dtype)
+        if self.policy is not None:
+            inputs = HorizonInputs(dist, c.prev_dist, self.sizes, _headings(p, c.x), p.valid)
+            nu = jnp.clip(self.policy(self.theta, inputs), st.n_min, st.n_max)
             n = jnp.round(nu).astype(jnp.int32)
         n_solver = nu if st.solver.temperature > 0.0 else n
         # Single shooting needs only the controls (and the multipliers) of the previous plan.
@@ -240,15 +273,22 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         grown = jnp.arange(N)[:, None] >= jnp.maximum(c.n_prev, 1)
         Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
-        sol = jaxmpc.solve(w, obs, c.x, p.goal, n_solver, Ug, lam_g, st.solver, warm=c.has_prev)
-        U_use = jnp.where(sol.ok, sol.U, Ug)
-        lam_use = jnp.where(sol.ok, sol.lam, lam_g)
+        return StepProblem(solve_now, at_goal, out_of_time, dist, n, nu, n_solver, Ug, lam_g)
+
+    def finish(self, c: Carry, q: StepProblem, sol: jaxmpc.Solution):
+        """The carry after the step (unchanged but for the end flags where it does not
+        solve) and the step's record."""
+        robot, st, p, w = self.robot, self.st, self.p, self.w
+        T = robot.period
+        solve_now = q.solve_now
+        U_use = jnp.where(sol.ok, sol.U, q.Ug)
+        lam_use = jnp.where(sol.ok, sol.lam, q.lam_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
         u = jnp.clip(U_use[0], w.u_min, w.u_max)
         if st.realtime:
-            tau = st.tau_a + st.tau_b * nu
+            tau = st.tau_a + st.tau_b * q.nu
             x_next = _hold(c.x, c.u_applied, tau, T, st.substeps)
-            t_next = t + tau
+            t_next = c.t + tau
         else:
             x_next = rk4_step(OPS, c.x, u, T)
             t_next = (c.steps + 1) * T  # exact multiples of T, as the reference
@@ -262,61 +302,40 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
             u_applied=keep(u, c.u_applied),
             U=keep(U_use, c.U),
             lam=keep(lam_use, c.lam),
-            n_prev=keep(n, c.n_prev),
+            n_prev=keep(q.n, c.n_prev),
             has_prev=c.has_prev | solve_now,
-            prev_dist=keep(dist, c.prev_dist),
-            done=c.done | at_goal | out_of_time | hit,
-            reached=c.reached | (~c.done & at_goal),
+            prev_dist=keep(q.dist, c.prev_dist),
+            done=c.done | q.at_goal | q.out_of_time | hit,
+            reached=c.reached | (~c.done & q.at_goal),
             collided=c.collided | hit,
             steps=c.steps + solve_now.astype(jnp.int32),
         )
         rec = (
-            t,
+            c.t,
             c.x,
             u,
-            jnp.where(solve_now, n, 0),
+            jnp.where(solve_now, q.n, 0),
             status,
             solve_now,
             jnp.where(solve_now, sol.violation, 0.0),
-            jnp.where(solve_now, nu, 0.0),
+            jnp.where(solve_now, q.nu, 0.0),
             jnp.where(solve_now, sol.residual, 0.0),
             solve_now & ~sol.feasible,
             jnp.where(solve_now, sol.iterations, 0).astype(jnp.int32),
         )
         return new, rec
 
-    init = Carry(
-        t=jnp.zeros((), dtype),
-        x=p.start,
-        u_applied=jnp.zeros(2, dtype),
-        U=jnp.zeros((N, 2), dtype),
-        lam=jnp.zeros((N, C), dtype),
-        n_prev=jnp.asarray(st.n_min, jnp.int32),
-        has_prev=jnp.asarray(False),
-        prev_dist=jnp.full((C,), -jnp.inf, dtype),
-        done=jnp.asarray(False),
-        reached=jnp.asarray(False),
-        collided=jnp.asarray(False),
-        steps=jnp.asarray(0, jnp.int32),
-    )
-    if st.early_stop:
-        # Stops once the episode is done (under vmap, once every episode of the batch is),
-        # instead of computing masked steps up to S.
-        _, rec0 = jax.eval_shape(body, init, jnp.asarray(0))
-        bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
+    def step(self, c: Carry, _i=None):
+        """One control step with a whole solve."""
+        q = self.prepare(c)
+        sol = jaxmpc.solve(
+            self.w, self.obs, c.x, self.p.goal, q.n_solver, q.Ug, q.lam_g, self.st.solver, warm=c.has_prev
+        )
+        return self.finish(c, q, sol)
 
-        def w_cond(state):
-            i, c, _ = state
-            return (i < st.steps) & ~c.done
 
-        def w_body(state):
-            i, c, bufs = state
-            c, rec = body(c, i)
-            return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
-
-        _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
-    else:
-        final, recs = jax.lax.scan(body, init, jnp.arange(st.steps))
+def trace_of(recs, final: Carry) -> Trace:
+    """The :class:`Trace` from the per-step records (S, ...) and the final carry."""
     ts, xs, us, ns, status, active, viol, nus, res, infeas, iters = recs
     # The last step may still be running at S: it counts as a timeout, as in the reference.
     return Trace(
@@ -338,6 +357,36 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
         infeas,
         iters,
     )
+
+
+def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None) -> Trace:
+    """Run one closed-loop episode (fixed or real-time plant mode); pure, jit- and vmap-able.
+
+    ``policy(theta, HorizonInputs) -> ν`` (static callable; ``theta`` traced) replaces
+    Algorithm 1 and the fixed horizon: ν is clipped to [N_min, N_max]; the solver gets ν
+    itself under a relaxed horizon (``st.solver.temperature`` > 0) and round(ν) otherwise.
+    """
+    loop = Loop(robot, st, p, policy, theta)
+    init = loop.init()
+    if st.early_stop:
+        # Stops once the episode is done (under vmap, once every episode of the batch is),
+        # instead of computing masked steps up to S.
+        _, rec0 = jax.eval_shape(loop.step, init)
+        bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
+
+        def w_cond(state):
+            i, c, _ = state
+            return (i < st.steps) & ~c.done
+
+        def w_body(state):
+            i, c, bufs = state
+            c, rec = loop.step(c)
+            return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
+
+        _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))
+    else:
+        final, recs = jax.lax.scan(loop.step, init, jnp.arange(st.steps))
+    return trace_of(recs, final)
 
 
 def safe_fun(trace: Trace, p: EpisodeParams, c2: float, c3: float):
@@ -486,18 +535,26 @@ def run_scenarios(
     solver: jaxmpc.Options | None = None,
     rules: list[tuple[float, float]] | None = None,
     mode: str = "fixed",
+    lanes: int | None = None,
 ) -> list:
     """Run (scenario, horizon, cbf) jobs in one batched call; returns reference Episodes.
 
     ``rules`` optionally gives each job its own Algorithm 1 (k, largeHorizon) per unit size;
-    ``mode`` is the plant mode (the real-time mode advances by the timing model's τ(N)).
+    ``mode`` is the plant mode (the real-time mode advances by the timing model's τ(N));
+    ``lanes``: through that many lanes of :mod:`vhmpc_jax.loop.pool` (the tuner's JAX
+    evaluator) instead of one lockstep batch.
     """
     capacity = capacity or max(1, max(len(s.obstacles) for s, _, _ in jobs))
     st = static_for(robot, max(s.time_limit for s, _, _ in jobs), mode, solver)
     params = [episode_params(s, robot, n, cbf, capacity) for s, n, cbf in jobs]
     if rules is not None:
         params = [with_rule(p, k, big) for p, (k, big) in zip(params, rules, strict=True)]
-    trace = _runner(robot, st)(jax.tree.map(jnp.asarray, stack(params)))
+    if lanes is None:
+        trace = _runner(robot, st)(jax.tree.map(jnp.asarray, stack(params)))
+    else:
+        from vhmpc_jax.loop import pool
+
+        trace = pool.make_pool_runner(robot, st, lanes)(jax.tree.map(jnp.asarray, stack(params)))
     return [to_episode(trace, i, s, robot, n, cbf, mode) for i, (s, n, cbf) in enumerate(jobs)]
 
 

@@ -430,15 +430,22 @@ def solve(
     else:
         u, s, z, mu, its = _iterate(_Problem(w, obs, x0, goal, n, opt, N), U0, z0, warm)
         residual = jnp.zeros((), u.dtype)
+    return _solution(_Problem(w, obs, x0, goal, n, opt, N), u, z, its, residual)
+
+
+def _solution(pb: _Problem, u, z, its, residual=0.0) -> Solution:
+    """The :class:`Solution` at the final iterate (u, z) after ``its`` iterations."""
+    w, opt, N = pb.w, pb.opt, pb.N
     U = u.reshape(N, 2)
-    X = rollout(w, x0, U)
-    c, actm = constraint_values(w, obs, X, U, n, opt.temperature, opt.relax)
+    X = rollout(w, pb.x0, U)
+    c, actm = constraint_values(w, pb.obs, X, U, pb.n, opt.temperature, opt.relax)
     violation = jnp.max(jnp.where(actm, jnp.maximum(-c, 0.0), 0.0), initial=0.0)
-    cost = objective(w, X, U, goal, n, opt.temperature)
+    cost = objective(w, X, U, pb.goal, pb.n, opt.temperature)
     lam = jnp.where(actm, z[: N * c.shape[1]].reshape(N, -1), 0.0)
     ok = jnp.all(jnp.isfinite(U)) & jnp.isfinite(cost)
     in_box = jnp.all((U >= w.u_min - BOX_TOL) & (U <= w.u_max + BOX_TOL))
     feasible = ok & (violation <= FEASIBLE_TOL) & in_box
+    residual = jnp.asarray(residual, u.dtype)
     return Solution(X, U, lam, cost, violation, ok, feasible=feasible, residual=residual, iterations=its)
 
 

@@ -92,20 +92,23 @@ class Evaluator:
 
 
 class JaxEvaluator(Evaluator):
-    """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call."""
+    """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call, run
+    through a pool of lanes without lockstep (:mod:`vhmpc_jax.loop.pool`); the padding up
+    to ``batch`` keeps one compilation and costs no lane time."""
 
     def __init__(self, cfg: TuneConfig, batch: int):
         import jax
         import jax.numpy as jnp
 
-        from vhmpc_jax.loop import batched
+        from vhmpc_jax.loop import batched, pool
 
         self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
         robot = cfg.robot
         self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
         self.static = batched.static_for(robot, max(s.time_limit for s in cfg.scenarios), "fixed")
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
-        self.runner = batched.make_runner(robot, self.static)
+        episodes = batch * len(cfg.scenarios)
+        self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes))
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
         X = np.asarray(X, float)
@@ -118,7 +121,7 @@ class JaxEvaluator(Evaluator):
             r = rule(self.cfg.robot, x).horizon_rule
             params += [self._batched.with_rule(p, r.k, r.large_per_size) for p in self.base]
         stacked = self._jax.tree.map(self._jnp.asarray, self._batched.stack(params))
-        trace = self._jax.block_until_ready(self.runner(stacked))
+        trace = self._jax.block_until_ready(self.runner(stacked, P * S))
         trace = self._jax.tree.map(np.asarray, trace)
         summaries = []
         for i in range(P):
