@@ -10,7 +10,9 @@ Writes ``DIR/fidelity.json`` with three measurements (fixed plant mode throughou
 - ``closed_loop``: every paper configuration run by both loops: Hausdorff distance of
   the paths, relative differences of time to goal, RMS curvature and safeFun, collisions.
 - ``tuner``: random (threshold, largeHorizon) individuals on the training scenario
-  (N vary), both objectives computed by both loops; Spearman rank correlation per objective.
+  (N vary), both objectives computed by both loops (the JAX one through the pool of lanes
+  of :mod:`vhmpc_jax.loop.pool`, as the tuner's JAX evaluator); Spearman rank correlation
+  per objective, and the individuals whose loops disagree on reaching the goal.
 
 Each block carries the issue's targets and whether they are met.
 """
