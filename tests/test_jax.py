@@ -286,9 +286,9 @@ def test_unknown_mu_strategy_is_refused(robot, train):
         )
 
 
-@pytest.fixture(scope="module")
-def runner(robot):
-    st_ = batched.Static(
+def _loop_static(robot):
+    """The closed-loop tests' settings: 300 steps, the default solver."""
+    return batched.Static(
         steps=300,
         n_max=N_MAX,
         n_min=2,
@@ -297,7 +297,11 @@ def runner(robot):
         collision_tolerance=robot.collision_tolerance,
         solver=jaxmpc.Options(),
     )
-    return batched.make_runner(robot, st_)
+
+
+@pytest.fixture(scope="module")
+def runner(robot):
+    return batched.make_runner(robot, _loop_static(robot))
 
 
 def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, train, evaluation, robot):
@@ -345,17 +349,8 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
     )
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
-    st_ = batched.Static(
-        steps=300,
-        n_max=N_MAX,
-        n_min=2,
-        last_rule=False,
-        goal_tolerance=robot.goal_tolerance,
-        collision_tolerance=robot.collision_tolerance,
-        solver=jaxmpc.Options(),
-    )
     order = [0, 1, 2, 2, 0, 1]
-    got = pool.make_pool_runner(robot, st_, 2)(
+    got = pool.make_pool_runner(robot, _loop_static(robot), 2)(
         jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order]))
     )
     for j, i in enumerate(order):
