@@ -395,10 +395,11 @@ class Options(NamedTuple):
     # the Newton map's derivative in (u, s, z) vanishes, so this is the implicit-function
     # derivative of the barrier problem at the final μ; the values are unchanged.
     differentiable: bool = False
-    # max |Δu| of that step (m/s, rad/s) below which its derivatives are kept. The 30
-    # iterations end near, not at, a solution: steps of up to ~1e-2 remain in ordinary
-    # solves (their one-step derivatives agree with finite differences to ~1e-3,
-    # tests/test_policy.py); stalled solves leave steps of order one.
+    # max |Δu| of that step (m/s, rad/s) below which its derivatives are kept. The
+    # iterations can end near, not at, a solution (at the iteration cap; under the
+    # "fixed" schedule steps of up to ~1e-2 remained in ordinary solves, whose one-step
+    # derivatives agree with finite differences to ~1e-3, tests/test_policy.py); stalled
+    # solves leave steps of order one.
     diff_tol: float = 0.05
 
 
