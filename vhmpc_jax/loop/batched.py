@@ -460,6 +460,15 @@ def sharded(robot: RobotConfig, st: Static):
     return jax.jit(fn, in_shardings=sharding, out_shardings=sharding), len(devices)
 
 
+def pad_batch(params: EpisodeParams, multiple: int) -> tuple[EpisodeParams, int]:
+    """``params`` (B, ...) padded with copies of its last episode up to a multiple of
+    ``multiple``, and the number of copies."""
+    pad = (-params.start.shape[0]) % multiple
+    if pad:
+        params = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), params)
+    return params, pad
+
+
 def make_runner(robot: RobotConfig, st: Static):
     """A jit-compiled function: batched EpisodeParams (B, ...) → batched Trace.
 
@@ -472,9 +481,7 @@ def make_runner(robot: RobotConfig, st: Static):
 
     def run(params: EpisodeParams) -> Trace:
         b = params.start.shape[0]
-        pad = (-b) % n_dev
-        if pad:
-            params = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), params)
+        params, pad = pad_batch(params, n_dev)
         out = jitted(params)
         return jax.tree.map(lambda a: a[:b], out) if pad else out
 

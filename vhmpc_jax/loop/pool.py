@@ -38,6 +38,7 @@ from vhmpc_jax.loop.batched import (
     Static,
     StepProblem,
     Trace,
+    pad_batch,
     trace_of,
 )
 from vhmpc_jax.solvers import jaxmpc
@@ -71,12 +72,14 @@ def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep) -> Lane:
 
 def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """One interior-point iteration in a lane, and the end of its step (or episode) if the
-    solve has ended: (lane, the step's record and its index or −1, the final carry or None)."""
+    solve has ended: (lane, the step's record and its row or −1 where no step ended, whether
+    the episode ended, its final carry (meaningful only there))."""
     loop = Loop(robot, st, p)
-    it = jaxmpc._iteration(_problem(loop, lane.c, lane.q), lane.it)[0]
+    pb = _problem(loop, lane.c, lane.q)
+    it = jaxmpc._iteration(pb, lane.it)[0]
     count = lane.count + 1
     solved = it.done | (count >= st.solver.iters)
-    sol = jaxmpc._solution(_problem(loop, lane.c, lane.q), it.u, it.z, count)
+    sol = jaxmpc._solution(pb, it.u, it.z, count)
     moves = ~lane.q.solve_now | solved  # this control step ends in this pass
     c_a, rec = loop.finish(lane.c, lane.q, sol)
     q_b = loop.prepare(c_a)
@@ -188,9 +191,7 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int):
         padding that keeps the shape, and the compilation, and costs no lane time)."""
         e = params.start.shape[0]
         count = e if count is None else count
-        pad = (-e) % n_dev
-        if pad:
-            params = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), params)
+        params, pad = pad_batch(params, n_dev)
         # episode i to device i mod n, so that each device gets its share of the real ones
         E = e + pad
         order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)

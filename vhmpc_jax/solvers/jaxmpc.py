@@ -417,11 +417,12 @@ def solve(
     """
     opt = opt or Options()
     N = U0.shape[0]
+    pb = _Problem(w, obs, x0, goal, n, opt, N)
     if opt.differentiable:
         # the iterations see constants only: no tangents through the loop
         nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0))
         u, s, z, mu, its = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm)
-        du = _Problem(w, obs, x0, goal, n, opt, N).newton(u, s, z, mu, plain=True)[2]
+        du = pb.newton(u, s, z, mu, plain=True)[2]
         # over the stages in use: a padded stage's control has no cost, a near-singular
         # block (only the bounds' barrier) and no effect on the plan's first control
         m, _ = masks(jax.lax.stop_gradient(n), N, opt.temperature)
@@ -429,9 +430,9 @@ def solve(
         # the value of u, the derivative of the step (none where the iterations stalled)
         u = u + jnp.where(residual < opt.diff_tol, du - jax.lax.stop_gradient(du), 0.0)
     else:
-        u, s, z, mu, its = _iterate(_Problem(w, obs, x0, goal, n, opt, N), U0, z0, warm)
+        u, s, z, mu, its = _iterate(pb, U0, z0, warm)
         residual = jnp.zeros((), u.dtype)
-    return _solution(_Problem(w, obs, x0, goal, n, opt, N), u, z, its, residual)
+    return _solution(pb, u, z, its, residual)
 
 
 def _solution(pb: _Problem, u, z, its, residual=0.0) -> Solution:
