@@ -94,42 +94,50 @@ _AUTODIFF = {}
 
 
 def _autodiff_reference(robot, scenario):
-    """c, J, ∇f and the Lagrangian's Hessian by differentiating through the whole rollout."""
+    """c, J, ∇f and the Lagrangian's Hessian by differentiating through the whole rollout
+    (``tau``: the relaxed horizon's temperature, static; 0 gives the hard masks)."""
 
-    def ref(gamma, x0, n, U, z):
+    def ref(gamma, x0, n, U, z, tau):
         w = batched.weights(robot, gamma)
         obs, goal = _obs(scenario), jnp.asarray(scenario.goal)
-        m, _ = jaxmpc.masks(n, N_MAX)
-        act = (m[:, None] & obs.valid[None, :]).reshape(-1)
+        m, _ = jaxmpc.masks(n, N_MAX, tau)
+        act = jaxmpc.activity(m, obs.valid).reshape(-1)
 
         def f(u):
             Uk = u.reshape(N_MAX, 2)
-            return jaxmpc.objective(w, jaxmpc.rollout(w, x0, Uk), Uk, goal, n)
+            return jaxmpc.objective(w, jaxmpc.rollout(w, x0, Uk), Uk, goal, n, tau)
 
         def g(u):
             Uk = u.reshape(N_MAX, 2)
-            c, _ = jaxmpc.constraint_values(w, obs, jaxmpc.rollout(w, x0, Uk), Uk, n)
+            c, _ = jaxmpc.constraint_values(w, obs, jaxmpc.rollout(w, x0, Uk), Uk, n, tau)
             return jnp.where(act, c.reshape(-1), 1.0)
 
         u, zz = U.reshape(-1), jnp.where(act, z.reshape(-1), 0.0)
         hess = jax.hessian(lambda v: f(v) - jnp.dot(zz, g(v)))(u)
         return g(u), jax.jacfwd(g)(u), f(u), jax.grad(f)(u), hess
 
-    def fast(gamma, x0, n, U, z):
+    def fast(gamma, x0, n, U, z, tau):
         w = batched.weights(robot, gamma)
-        return jaxmpc.derivatives(w, _obs(scenario), x0, jnp.asarray(scenario.goal), n, U, z)
+        return jaxmpc.derivatives(w, _obs(scenario), x0, jnp.asarray(scenario.goal), n, U, z, tau)
 
-    return jax.jit(ref), jax.jit(fast)
+    return jax.jit(ref, static_argnums=5), jax.jit(fast, static_argnums=5)
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), cbf=st.booleans(), which=st.booleans())
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(1, N_MAX),
+    cbf=st.booleans(),
+    which=st.booleans(),
+    relaxed=st.booleans(),
+)
 def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
-    train, evaluation, robot, seed, n, cbf, which
+    train, evaluation, robot, seed, n, cbf, which, relaxed
 ):
-    # The solver's Jacobian, gradient and exact Hessian come from per-stage derivatives, the
-    # adjoint and the sensitivities; they must be the derivatives of the whole problem
-    # (tolerance: float64 rounding of sums over 20 stages).
+    # The solver's Jacobian, gradient and exact Hessian come from per-stage derivatives
+    # (the Hessian by the chain rule through RK4 and the clearances), the adjoint and the
+    # sensitivities; they must be the derivatives of the whole problem, with hard masks
+    # and relaxed ones (tolerance: float64 rounding of sums over 20 stages).
     scenario = evaluation if which else train
     if scenario.name not in _AUTODIFF:
         _AUTODIFF[scenario.name] = _autodiff_reference(robot, scenario)
@@ -139,8 +147,9 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
     U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
     z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
     gamma = robot.cbf_gamma if cbf else 1.0
-    d = fast(gamma, x0, n, U, z)
-    for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), ref(gamma, x0, n, U, z), strict=True):
+    tau, nu = (0.7, n - 0.3) if relaxed else (0.0, n)
+    d = fast(gamma, x0, nu, U, z, tau)
+    for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), ref(gamma, x0, nu, U, z, tau), strict=True):
         scale = 1.0 + float(jnp.max(jnp.abs(want)))
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
@@ -272,6 +281,54 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
         assert np.array_equal(its, np.asarray(c.iterations))
 
 
+def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(train, robot):
+    # Solution.lam_box are the input box's multipliers: re-solving a problem from its own
+    # solution with them (zb0) takes fewer iterations than with the box's duals restarted,
+    # to the same solution (tolerance 1e-6 on the controls in use, far below the issue's 0.02).
+    # A warm start that enters an obstacle ignores them: bit for bit the restarted solve.
+    n = 8
+    w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
+    solve_batch = jax.jit(
+        jax.vmap(
+            lambda x, U, z, zb, warm: jaxmpc.solve(w, obs, x, goal, n, U, z, warm=warm, zb0=zb),
+            in_axes=(0, 0, 0, 0, None),
+        )
+    )
+    probs = _ipopt_problems(train, robot, n, False, every=15)
+    x0 = jnp.asarray(np.array([p[0] for p in probs]))
+    U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
+    zeros, zb_zeros = jnp.zeros((len(probs), N_MAX, CAP)), jnp.zeros((len(probs), N_MAX, 4))
+    a = solve_batch(x0, U0, zeros, zb_zeros, False)
+    assert np.all(np.asarray(a.feasible)) and float(jnp.max(a.lam_box)) > 1.0  # some bound is active
+    # stationarity with them: ∇f − Jᵀλ = λ_lo − λ_hi on the controls in use
+    for i in range(len(probs)):
+        pb = jaxmpc._Problem(w, obs, x0[i], goal, n, jaxmpc.Options(), N_MAX)
+        lam = a.lam[i].reshape(-1)
+        grad = jax.grad(lambda u, pb=pb, lam=lam: pb.f(u) - jnp.dot(lam, pb.g(u)[: pb.d_rows]))(
+            a.U[i].reshape(-1)
+        )
+        box = np.asarray(a.lam_box[i])
+        resid = np.asarray(grad).reshape(N_MAX, 2) - (box[:, :2] - box[:, 2:])
+        assert np.abs(resid[:n]).max() <= 1e-6 * (1.0 + np.abs(box).max()), resid[:n]
+    warm = solve_batch(x0, a.U, a.lam, a.lam_box, True)
+    restarted = solve_batch(x0, a.U, a.lam, zb_zeros, True)
+    # over the stages in use (a padded stage's control has no cost: any point of its box)
+    assert np.abs(np.asarray(warm.U - a.U)[:, :n]).max() <= 1e-6
+    assert np.abs(np.asarray(restarted.U - a.U)[:, :n]).max() <= 1e-6
+    assert np.asarray(warm.iterations).mean() < np.asarray(restarted.iterations).mean()
+    # full speed into the training box from just outside it: the start is infeasible
+    box = next(o for o in train.obstacles if o.kind == "box")
+    cx, cy, hx, _ = box.params
+    x_in = jnp.asarray([[cx - hx - robot.robot_radius - 0.05, cy, 0.0]])
+    U_in = jnp.tile(jnp.asarray([robot.v_max, 0.0]), (1, N_MAX, 1))
+    pb = jaxmpc._Problem(w, obs, x_in[0], goal, n, jaxmpc.Options(), N_MAX)
+    assert float(jnp.min(pb.g(U_in[0].reshape(-1))[: pb.d_rows])) < -jaxmpc.FEASIBLE_TOL
+    big = jnp.full((1, N_MAX, 4), 1e3)
+    got = solve_batch(x_in, U_in, zeros[:1], big, True)
+    want = solve_batch(x_in, U_in, zeros[:1], zb_zeros[:1], True)
+    assert all(np.array_equal(np.asarray(g), np.asarray(h)) for g, h in zip(got, want, strict=True))
+
+
 def test_unknown_mu_strategy_is_refused(robot, train):
     with pytest.raises(ValueError, match="mu_strategy 'adaptive'"):
         jaxmpc.solve(
@@ -339,7 +396,7 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
     # three episodes in turn): every episode must be the batched loop's, step for step
     # (tolerance 1e-6 m / 1e-6 in the controls: the two batch differently, so their
     # float64 rounding differs; converged solves agree far below that), with the same
-    # horizons, iterations, number of solves and outcome.
+    # horizons, number of solves and outcome, and the same iterations but for a few.
     from vhmpc_jax.loop import pool
 
     jobs = (
@@ -359,10 +416,11 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
         for field, tol in (("x", 1e-6), ("u", 1e-6)):
             diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
             assert diff.max() <= tol, (field, j, diff.max())
-        for field in ("horizon", "iterations"):
-            assert np.array_equal(
-                np.asarray(getattr(got, field)[j])[act], np.asarray(getattr(ref, field)[i])[act]
-            )
+        assert np.array_equal(np.asarray(got.horizon[j])[act], np.asarray(ref.horizon[i])[act])
+        # a solve's end is a float64 threshold test (E_0 ≤ 1e-8), which the rounding
+        # difference can move by one iteration in a few steps (2 of 190 in the CBF episode)
+        its = np.asarray(got.iterations[j])[act].astype(int) - np.asarray(ref.iterations[i])[act]
+        assert np.abs(its).max() <= 1 and np.count_nonzero(its) <= max(2, act.sum() // 50), its
         for field in ("steps", "reached_goal", "collided", "timed_out"):
             assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6

@@ -34,8 +34,37 @@ from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
+from vhmpc_jax.solvers import jaxmpc
 
 PAPER_EVALUATIONS = 10_050
+
+
+def solver_options(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings as :class:`jaxmpc.Options` fields, each value parsed as its
+    field's default type (booleans: true/false); a ValueError names a bad item."""
+    defaults = jaxmpc.Options()._asdict()
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in defaults or key in ("n_max", "batch_axis"):
+            fields = ", ".join(k for k in defaults if k not in ("n_max", "batch_axis"))
+            raise ValueError(f"--solver-option {item!r}: expected KEY=VALUE with KEY one of {fields}")
+        kind = type(defaults[key])
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                value = text.lower() == "true"
+            elif kind is tuple:
+                value = tuple(float(v) for v in text.split(","))
+            elif defaults[key] is None:
+                value = None if text.lower() == "none" else float(text)
+            else:
+                value = kind(text)
+        except ValueError:
+            raise ValueError(f"--solver-option {item!r}: {key} expects a {kind.__name__} value") from None
+        out[key] = value
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +81,18 @@ def main(argv: list[str] | None = None) -> int:
         help="the pool's lanes (default: vhmpc_jax.loop.pool.default_lanes)",
     )
     ap.add_argument("--no-lockstep", action="store_true", help="measure the pool only")
+    ap.add_argument(
+        "--solver-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a jaxmpc.Options field for the JAX runs (repeatable), e.g. warm_box_duals=false",
+    )
     args = ap.parse_args(argv)
+    try:
+        overrides = solver_options(args.solver_option)
+    except ValueError as e:
+        ap.error(str(e))
     batches = [int(b) for b in args.batches.split(",")]
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
@@ -70,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
 
     st = batched.static_for(robot, train.time_limit, "fixed")
+    st = st._replace(solver=st.solver._replace(**overrides))
     one = batched.episode_params(train, robot, None, False, 1)
     fn, n_dev = batched.sharded(robot, st)
     rates, compile_s, mean_steps, iters = {}, {}, {}, {}

@@ -183,6 +183,7 @@ class Carry(NamedTuple):
     u_applied: jax.Array
     U: jax.Array
     lam: jax.Array
+    lam_box: jax.Array  # (N, 4) the input box's multipliers (jaxmpc.Solution.lam_box)
     n_prev: jax.Array
     has_prev: jax.Array
     prev_dist: jax.Array
@@ -204,6 +205,7 @@ class StepProblem(NamedTuple):
     n_solver: jax.Array  # what the solver gets (ν under a relaxed horizon, else n)
     Ug: jax.Array
     lam_g: jax.Array
+    lam_box_g: jax.Array
 
 
 class Loop:
@@ -227,6 +229,7 @@ class Loop:
             u_applied=jnp.zeros(2, dtype),
             U=jnp.zeros((N, 2), dtype),
             lam=jnp.zeros((N, C), dtype),
+            lam_box=jnp.zeros((N, 4), dtype),
             n_prev=jnp.asarray(st.n_min, jnp.int32),
             has_prev=jnp.asarray(False),
             prev_dist=jnp.full((C,), -jnp.inf, dtype),
@@ -265,7 +268,7 @@ class Loop:
         # The warm start is shifted by one period in the fixed mode, not in the real-time
         # mode (the plant moved by a fraction of a period), as in the reference.
         _, iu = carry_over_indices(jnp, jnp.maximum(c.n_prev, 1), N, 0 if st.realtime else 1)
-        Ug, lam_g = c.U[iu], c.lam[iu]
+        Ug, lam_g, lam_box_g = c.U[iu], c.lam[iu], c.lam_box[iu]
         # Stages beyond the previous horizon (a grown horizon) are padding. The reference
         # pads X with the last state and U with the last control, which disagree; single
         # shooting holds one of them, and takes the states' (the robot at rest there), the
@@ -273,7 +276,9 @@ class Loop:
         grown = jnp.arange(N)[:, None] >= jnp.maximum(c.n_prev, 1)
         Ug = jnp.where(c.has_prev & ~grown, Ug, 0.0)
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
-        return StepProblem(solve_now, at_goal, out_of_time, dist, n, nu, n_solver, Ug, lam_g)
+        # the box's multipliers of the grown stages restart (their controls do)
+        lam_box_g = jnp.where(c.has_prev & ~grown, lam_box_g, 0.0)
+        return StepProblem(solve_now, at_goal, out_of_time, dist, n, nu, n_solver, Ug, lam_g, lam_box_g)
 
     def finish(self, c: Carry, q: StepProblem, sol: jaxmpc.Solution):
         """The carry after the step (unchanged but for the end flags where it does not
@@ -283,6 +288,7 @@ class Loop:
         solve_now = q.solve_now
         U_use = jnp.where(sol.ok, sol.U, q.Ug)
         lam_use = jnp.where(sol.ok, sol.lam, q.lam_g)
+        lam_box_use = jnp.where(sol.ok, sol.lam_box, q.lam_box_g)
         status = jnp.where(sol.ok, int(SolveStatus.SOLVED), int(SolveStatus.FALLBACK)).astype(jnp.int32)
         u = jnp.clip(U_use[0], w.u_min, w.u_max)
         if st.realtime:
@@ -302,6 +308,7 @@ class Loop:
             u_applied=keep(u, c.u_applied),
             U=keep(U_use, c.U),
             lam=keep(lam_use, c.lam),
+            lam_box=keep(lam_box_use, c.lam_box),
             n_prev=keep(q.n, c.n_prev),
             has_prev=c.has_prev | solve_now,
             prev_dist=keep(q.dist, c.prev_dist),
@@ -325,11 +332,24 @@ class Loop:
         )
         return new, rec
 
+    def box_duals(self, q: StepProblem):
+        """The box multipliers the solve starts from (None, restarted: Options.warm_box_duals off)."""
+        return q.lam_box_g if self.st.solver.warm_box_duals else None
+
     def step(self, c: Carry, _i=None):
         """One control step with a whole solve."""
         q = self.prepare(c)
         sol = jaxmpc.solve(
-            self.w, self.obs, c.x, self.p.goal, q.n_solver, q.Ug, q.lam_g, self.st.solver, warm=c.has_prev
+            self.w,
+            self.obs,
+            c.x,
+            self.p.goal,
+            q.n_solver,
+            q.Ug,
+            q.lam_g,
+            self.st.solver,
+            warm=c.has_prev,
+            zb0=self.box_duals(q),
         )
         return self.finish(c, q, sol)
 

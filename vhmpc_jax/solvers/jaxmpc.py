@@ -90,6 +90,9 @@ class Solution(NamedTuple):
     # derivatives are those of a solution only where it is small; above diff_tol they are 0
     residual: jax.Array | float = 0.0
     iterations: jax.Array | int = 0  # () interior-point iterations taken (Options.iters when "fixed")
+    # (N, 4) the input box's multipliers [lower v, lower ω, upper v, upper ω] per stage, to
+    # warm-start the next solve's (see solve's ``zb0``)
+    lam_box: jax.Array | float = 0.0
 
 
 def step(w: Weights, x, u):
@@ -206,19 +209,38 @@ def stage_model(
     X = rollout(w, x0, U)
     Y = jnp.concatenate([X[:-1], U], axis=1)  # (N, 5)
     dt = Y.dtype
+    # the rows' scale m_k under relaxed masks (see _relaxed), 1 under hard ones
+    cm = jnp.ones(N, dt) if m.dtype == jnp.bool_ else m
+    mk = m.astype(dt)
+    kprev = 1.0 - w.gamma  # c = clearance(x_{k+1}) − (1 − γ)·clearance(x_k): problem.obstacle_constraint
 
-    def parts(y):
-        x, u = y[:3], y[3:]
-        return step(w, x, u), stage_constraints(w, obs, x, u), problem.stage_cost(OPS, x, u, goal, w.q, w.r)
+    def dyn(y):
+        return step(w, y[:3], y[3:])
+
+    def clearances(pos):
+        """problem.clearance (C,) of every slot at a position (it reads only px, py)."""
+        x = jnp.concatenate([pos, jnp.zeros(1, dt)])
+        one = lambda code, prm: problem.clearance(OPS, code, prm, x, w.radius)  # noqa: E731
+        return jax.vmap(one)(obs.codes, obs.params)
+
+    def cost(y):
+        return problem.stage_cost(OPS, y[:3], y[3:], goal, w.q, w.r)
+
+    def first(y):
+        """∂RK4/∂y (3, 5), ∂c/∂y (C, 5) and ∂ℓ/∂y (5,) at y = (x_k, u_k)."""
+        F = jax.jacfwd(dyn)(y)
+        G1 = jax.jacfwd(clearances)(dyn(y)[:2])  # (C, 2) at x_{k+1}
+        G0 = jax.jacfwd(clearances)(y[:2])  # (C, 2) at x_k
+        Cy = G1 @ F[:2] - kprev * jnp.concatenate([G0, jnp.zeros((G0.shape[0], 3), dt)], axis=1)
+        return F, Cy, jax.grad(cost)(y)
+
+    c = _relaxed(jax.vmap(lambda y: stage_constraints(w, obs, y[:3], y[3:]))(Y), m, relax)  # (N, C)
+    Fy, Cy, Ly = jax.vmap(first)(Y)  # (N,3,5), (N,C,5), (N,5)
+    Cy = jnp.where(act[:, :, None], cm[:, None, None] * Cy, 0.0)
 
     def terminal(x):
         return problem.terminal_cost(OPS, x, goal, w.p)
 
-    c = _relaxed(jax.vmap(lambda y: parts(y)[1])(Y), m, relax)  # (N, C)
-    Fy, Cy, Ly = jax.vmap(jax.jacfwd(parts))(Y)  # (N,3,5), (N,C,5), (N,5)
-    # the rows' scale m_k under relaxed masks (see _relaxed), 1 under hard ones
-    cm = jnp.ones(N, dt) if m.dtype == jnp.bool_ else m
-    Cy = jnp.where(act[:, :, None], cm[:, None, None] * Cy, 0.0)
     phi_x = jax.vmap(jax.grad(terminal))(X)  # (N+1, 3)
     phi_xx = jax.hessian(terminal)(X[-1])  # constant: the terminal cost is quadratic
     tk = t.astype(dt)
@@ -233,12 +255,26 @@ def stage_model(
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
     gl = ly[:, 3:] + jnp.einsum("kxu,kx->ku", B, p_next)
 
-    def stage_lagrangian(y, mk, ck_scale, zk, pk):
-        f1, ck, lk = parts(y)
-        return mk * lk - ck_scale * jnp.dot(zk, ck) + jnp.dot(pk, f1)
+    def hessian(y, m_k, zk, pk, F):
+        """∇² of m_k ℓ − z_k·c_k + p_{k+1}·RK4 at y_k by the chain rule: the clearances'
+        2 × 2 Hessians at x_{k+1} (through RK4's Jacobian) and at x_k, and RK4's own
+        curvature weighted by p_{k+1} − ∂(z·clearance)/∂x_{k+1}; tests/test_jax.py checks
+        it against the Hessian through the whole rollout. (Forward-over-forward through
+        the whole stage function, 25 directions through RK4 and every slot's distances,
+        cost 3× the arithmetic and ~1.5× the time.)"""
 
-    # forward-over-forward: for these 5-input functions ~25 % cheaper than jax.hessian
-    H = jax.vmap(jax.jacfwd(jax.jacfwd(stage_lagrangian)))(Y, m.astype(dt), cm, zm, p_next)  # (N, 5, 5)
+        def weighted(pos):
+            return jnp.dot(zk, clearances(pos))
+
+        x1 = dyn(y)
+        g1 = jax.grad(weighted)(x1[:2])
+        D1 = jax.hessian(weighted)(x1[:2])
+        D0 = jax.hessian(weighted)(y[:2])
+        wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
+        H = jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
+        return H.at[:2, :2].add(kprev * D0)
+
+    H = jax.vmap(hessian)(Y, mk, cm[:, None] * zm, p_next, Fy)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
     return StageModel(
         f=objective(w, X, U, goal, n, temperature),
@@ -361,6 +397,12 @@ class Options(NamedTuple):
     # and nu_max = 0 fix the weight at nu.
     nu_dual: float = 2.0
     nu_max: float = 1e10  # cap of the descent rule's weight (see _merit_weight)
+    # True: the closed loops (vhmpc_jax.loop) warm-start the input box's multipliers from
+    # the previous solve's, as the obstacles', where the warm start keeps clear of every
+    # obstacle (see solve's zb0 and _start); False (the default): they restart at μ/s, as
+    # the reference's IPOPT restarts its. Measured (docs/jax.md): 11 % fewer iterations
+    # over the bench's population, but 2 of its 500 episodes more end in a timeout.
+    warm_box_duals: bool = False
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
     # "fixed": μ ← max(mu_factor·μ, mu_min) after every iteration, `iters` of them (the
     # default; a static trip count, so reverse-mode autodiff can go through the solve).
@@ -404,7 +446,7 @@ class Options(NamedTuple):
 
 
 def solve(
-    w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None, warm=False
+    w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None, warm=False, zb0=None
 ) -> Solution:
     """Primal-dual interior point on the single-shooting problem (IPOPT's method, condensed).
 
@@ -413,15 +455,18 @@ def solve(
     Newton system (∇²L + Jᵀ S⁻¹Z J) Δu = −∇f + Jᵀ(μ/s − S⁻¹Z (g − s)) with the Lagrangian's
     exact Hessian (eigenvalues floored), keeps s, z inside by the fraction-to-boundary
     rule, picks the best of several steps on an ℓ1 merit, and lowers μ geometrically.
-    ``z0`` (N, C) warm-starts the obstacle duals (the bound duals restart at μ/s).
+    ``z0`` (N, C) warm-starts the obstacle duals, ``zb0`` (N, 4) (a previous
+    :attr:`Solution.lam_box`, shifted as ``z0``) the input box's where U0 keeps clear of
+    every obstacle; each dual starts from at least μ/s. Without ``zb0`` (or where U0 enters
+    an obstacle) the box duals start from μ/s.
     """
     opt = opt or Options()
     N = U0.shape[0]
     pb = _Problem(w, obs, x0, goal, n, opt, N)
     if opt.differentiable:
         # the iterations see constants only: no tangents through the loop
-        nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0))
-        u, s, z, mu, its = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm)
+        nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0, zb0))
+        u, s, z, mu, its = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm, nodiff[7])
         du = pb.newton(u, s, z, mu, plain=True)[2]
         # over the stages in use: a padded stage's control has no cost, a near-singular
         # block (only the bounds' barrier) and no effect on the plan's first control
@@ -430,7 +475,7 @@ def solve(
         # the value of u, the derivative of the step (none where the iterations stalled)
         u = u + jnp.where(residual < opt.diff_tol, du - jax.lax.stop_gradient(du), 0.0)
     else:
-        u, s, z, mu, its = _iterate(pb, U0, z0, warm)
+        u, s, z, mu, its = _iterate(pb, U0, z0, warm, zb0)
         residual = jnp.zeros((), u.dtype)
     return _solution(pb, u, z, its, residual)
 
@@ -448,7 +493,11 @@ def _solution(pb: _Problem, u, z, its, residual=0.0) -> Solution:
     in_box = jnp.all((U >= w.u_min - BOX_TOL) & (U <= w.u_max + BOX_TOL))
     feasible = ok & (violation <= FEASIBLE_TOL) & in_box
     residual = jnp.asarray(residual, u.dtype)
-    return Solution(X, U, lam, cost, violation, ok, feasible=feasible, residual=residual, iterations=its)
+    box = z[N * c.shape[1] :].reshape(2, N, 2)  # the lower rows, then the upper
+    lam_box = jnp.concatenate([box[0], box[1]], axis=1)
+    return Solution(
+        X, U, lam, cost, violation, ok, feasible=feasible, residual=residual, iterations=its, lam_box=lam_box
+    )
 
 
 class _Problem:
@@ -557,19 +606,23 @@ class _Problem:
         # Inertia correction as in the dense method: no shift when K − reg·I is positive
         # definite, reg when only K is, else reg_indefinite − λ_min with λ_min bracketed
         # on a geometric grid of shifts and refined evenly inside the bracket (all the
-        # trial recursions run at once). No gradient through the shift.
+        # trial recursions run at once). One recursion over the shifts (−reg, 0, reg) gives
+        # the inertia tests and the steps of the first two cases together; the bracket and
+        # its recursion run only where the system is indefinite. No gradient through the
+        # shift.
         if plain:
-            return self._lq_step(sm, gu, s, Q, q, opt.reg)
+            return self._lq_step(sm, gu, s, *riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg)[:2])
+        deltas = jnp.asarray([-opt.reg, 0.0, opt.reg], dt)
+        Ks, ks, negs = jax.vmap(lambda d: riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, d))(deltas)
+        pd_reg, pd0 = negs[0] == 0, negs[1] == 0
         Qs, qs, HN, gN = (jax.lax.stop_gradient(a) for a in (Q, q, sm.HN, sm.gN))
         As, Bs = jax.lax.stop_gradient(sm.A), jax.lax.stop_gradient(sm.B)
 
         def negatives(delta):
             return riccati(As, Bs, Qs, qs, HN, gN, delta)[2]
 
-        neg_0 = jax.vmap(negatives)(jnp.asarray([-opt.reg, 0.0], dt))
-        pd_reg, pd0 = neg_0[0] == 0, neg_0[1] == 0
-
-        def bracket():
+        def corrected():
+            """The gains of the system shifted by reg_indefinite − λ_min."""
             coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=dt)
             neg_c = jax.vmap(negatives)(coarse)
             j = jnp.argmax(neg_c == 0)  # the first positive definite shift
@@ -578,20 +631,22 @@ class _Problem:
             lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
             fine = lower + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=dt) / opt.inertia_fine
             neg_f = jax.vmap(negatives)(fine)
-            return jnp.where(found, fine[jnp.argmax(neg_f == 0)], upper)
+            minus_lmin = jnp.where(found, fine[jnp.argmax(neg_f == 0)], upper)
+            return riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg_indefinite + minus_lmin)[:2]
 
         if opt.batch_axis is None:
-            minus_lmin = bracket()
+            Kc, kc = corrected()
         else:
             # A collective over the batch gives an unbatched predicate, so this is a real
             # branch under vmap, not a select that computes both sides.
             anyone = jax.lax.pmax((~pd0).astype(jnp.int32), opt.batch_axis) > 0
-            minus_lmin = jax.lax.cond(anyone, bracket, lambda: jnp.zeros((), dt))
-        shift = jnp.where(pd_reg, 0.0, jnp.where(pd0, opt.reg, opt.reg_indefinite + minus_lmin))
-        return self._lq_step(sm, gu, s, Q, q, shift)
+            Kc, kc = jax.lax.cond(anyone, corrected, lambda: (Ks[1], ks[1]))
+        K = jnp.where(pd_reg, Ks[1], jnp.where(pd0, Ks[2], Kc))
+        k = jnp.where(pd_reg, ks[1], jnp.where(pd0, ks[2], kc))
+        return self._lq_step(sm, gu, s, K, k)
 
-    def _lq_step(self, sm: StageModel, gu, s, Q, q, shift):
-        K, k, _ = riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, shift)
+    def _lq_step(self, sm: StageModel, gu, s, K, k):
+        """(Δu, Δs) from the Riccati gains (K, k) of the shifted system."""
         dX, dU = lq_forward(K, k, sm.A, sm.B)
         du = dU.reshape(-1)
         dc = jnp.einsum("kcy,ky->kc", sm.Cy, jnp.concatenate([dX, dU], axis=1)).reshape(-1)
@@ -609,13 +664,21 @@ class _State(NamedTuple):
     done: jax.Array | bool = False  # E_0 ≤ tol (the "monotone" strategy's end), then frozen
 
 
-def _start(pb: _Problem, U0, z0, warm) -> _State:
-    """The first iterate from the warm start (U0, z0)."""
+def _start(pb: _Problem, U0, z0, warm, zb0=None) -> _State:
+    """The first iterate from the warm start (U0, z0, zb0: see :func:`solve`)."""
     opt, N = pb.opt, pb.N
     u = jnp.clip(U0.reshape(-1), pb.lo, pb.hi)
-    s = jnp.maximum(pb.g(u), opt.slack0)
+    g = pb.g(u)
+    s = jnp.maximum(g, opt.slack0)
     zc = jnp.where(pb.act, z0.reshape(-1), 0.0)
-    z = jnp.concatenate([zc, jnp.zeros(4 * N)])
+    zb = jnp.zeros(4 * N, u.dtype)
+    if zb0 is not None:
+        # the previous solve's box multipliers, where the warm start keeps clear of every
+        # obstacle: a start that enters one (the shifted plan's tail) is far from that
+        # solution, and its multipliers then steer the first steps into the box (docs/jax.md)
+        clear = jnp.min(g[: pb.d_rows], initial=jnp.inf) >= -FEASIBLE_TOL
+        zb = jnp.where(clear, jnp.concatenate([zb0[:, :2].reshape(-1), zb0[:, 2:].reshape(-1)]), 0.0)
+    z = jnp.concatenate([zc, zb])
     mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
     z = jnp.maximum(z, mu / s)
     return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False))
@@ -698,11 +761,11 @@ def _iteration(pb: _Problem, st: _State):
     return new, (alpha * a_s, keep & ~done)
 
 
-def _iterate(pb: _Problem, U0, z0, warm):
-    """The interior-point iterations from the warm start (U0, z0): the final (u, s, z, μ)
-    and the number of iterations."""
+def _iterate(pb: _Problem, U0, z0, warm, zb0=None):
+    """The interior-point iterations from the warm start (U0, z0, zb0): the final
+    (u, s, z, μ) and the number of iterations."""
     opt = pb.opt
-    st0 = _start(pb, U0, z0, warm)
+    st0 = _start(pb, U0, z0, warm, zb0)
     if opt.mu_strategy == "fixed":
         st = jax.lax.fori_loop(0, opt.iters, lambda i, st: _iteration(pb, st)[0], st0)
         its = jnp.asarray(opt.iters)
