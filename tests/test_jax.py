@@ -396,7 +396,7 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
     # three episodes in turn): every episode must be the batched loop's, step for step
     # (tolerance 1e-6 m / 1e-6 in the controls: the two batch differently, so their
     # float64 rounding differs; converged solves agree far below that), with the same
-    # horizons, number of solves and outcome, and the same iterations but for a few.
+    # horizons, iterations, number of solves and outcome.
     from vhmpc_jax.loop import pool
 
     jobs = (
@@ -416,11 +416,10 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
         for field, tol in (("x", 1e-6), ("u", 1e-6)):
             diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
             assert diff.max() <= tol, (field, j, diff.max())
-        assert np.array_equal(np.asarray(got.horizon[j])[act], np.asarray(ref.horizon[i])[act])
-        # a solve's end is a float64 threshold test (E_0 ≤ 1e-8), which the rounding
-        # difference can move by one iteration in a few steps (2 of 190 in the CBF episode)
-        its = np.asarray(got.iterations[j])[act].astype(int) - np.asarray(ref.iterations[i])[act]
-        assert np.abs(its).max() <= 1 and np.count_nonzero(its) <= max(2, act.sum() // 50), its
+        for field in ("horizon", "iterations"):
+            assert np.array_equal(
+                np.asarray(getattr(got, field)[j])[act], np.asarray(getattr(ref, field)[i])[act]
+            )
         for field in ("steps", "reached_goal", "collided", "timed_out"):
             assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6

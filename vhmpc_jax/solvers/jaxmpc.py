@@ -226,16 +226,17 @@ def stage_model(
     def cost(y):
         return problem.stage_cost(OPS, y[:3], y[3:], goal, w.q, w.r)
 
-    def first(y):
-        """∂RK4/∂y (3, 5), ∂c/∂y (C, 5) and ∂ℓ/∂y (5,) at y = (x_k, u_k)."""
+    def first(y, x1):
+        """∂RK4/∂y (3, 5), ∂c/∂y (C, 5), ∂ℓ/∂y (5,) and the clearances' gradients at
+        x_{k+1} (C, 2), at y = (x_k, u_k) with x_{k+1} = RK4(y) from the rollout."""
         F = jax.jacfwd(dyn)(y)
-        G1 = jax.jacfwd(clearances)(dyn(y)[:2])  # (C, 2) at x_{k+1}
+        G1 = jax.jacfwd(clearances)(x1[:2])  # (C, 2) at x_{k+1}
         G0 = jax.jacfwd(clearances)(y[:2])  # (C, 2) at x_k
         Cy = G1 @ F[:2] - kprev * jnp.concatenate([G0, jnp.zeros((G0.shape[0], 3), dt)], axis=1)
-        return F, Cy, jax.grad(cost)(y)
+        return F, Cy, jax.grad(cost)(y), G1
 
-    c = _relaxed(jax.vmap(lambda y: stage_constraints(w, obs, y[:3], y[3:]))(Y), m, relax)  # (N, C)
-    Fy, Cy, Ly = jax.vmap(first)(Y)  # (N,3,5), (N,C,5), (N,5)
+    c = constraint_values(w, obs, X, U, n, temperature, relax)[0]  # (N, C)
+    Fy, Cy, Ly, G1 = jax.vmap(first)(Y, X[1:])  # (N,3,5), (N,C,5), (N,5), (N,C,2)
     Cy = jnp.where(act[:, :, None], cm[:, None, None] * Cy, 0.0)
 
     def terminal(x):
@@ -255,7 +256,7 @@ def stage_model(
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
     gl = ly[:, 3:] + jnp.einsum("kxu,kx->ku", B, p_next)
 
-    def hessian(y, m_k, zk, pk, F):
+    def hessian(y, x1, m_k, zk, pk, F, G1):
         """∇² of m_k ℓ − z_k·c_k + p_{k+1}·RK4 at y_k by the chain rule: the clearances'
         2 × 2 Hessians at x_{k+1} (through RK4's Jacobian) and at x_k, and RK4's own
         curvature weighted by p_{k+1} − ∂(z·clearance)/∂x_{k+1}; tests/test_jax.py checks
@@ -266,15 +267,14 @@ def stage_model(
         def weighted(pos):
             return jnp.dot(zk, clearances(pos))
 
-        x1 = dyn(y)
-        g1 = jax.grad(weighted)(x1[:2])
+        g1 = zk @ G1  # ∂(z·clearance)/∂(px, py) at x_{k+1}
         D1 = jax.hessian(weighted)(x1[:2])
         D0 = jax.hessian(weighted)(y[:2])
         wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
         H = jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
         return H.at[:2, :2].add(kprev * D0)
 
-    H = jax.vmap(hessian)(Y, mk, cm[:, None] * zm, p_next, Fy)  # (N, 5, 5)
+    H = jax.vmap(hessian)(Y, X[1:], mk, cm[:, None] * zm, p_next, Fy, G1)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
     return StageModel(
         f=objective(w, X, U, goal, n, temperature),
