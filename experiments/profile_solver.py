@@ -1,18 +1,23 @@
 """Where one interior-point iteration of the JAX solver spends its time (docs/jax.md).
 
-    python -m experiments.profile_solver [--batches 50,500]
+    python -m experiments.profile_solver [--batches 50,500] [--thunks]
 
 On open-loop problems sampled along IPOPT closed loops (the quick subset of
 ``python -m vhmpc_jax.fidelity``, repeated to the batch size), one device, jit-compiled
 and vmapped: the per-problem time of a whole solve, of one iteration, and of its parts
 (the per-stage derivatives and Hessians, one Riccati recursion, the five trial points'
-rollouts). A diagnostic, not a test: it prints what it measures.
+rollouts); with ``--thunks``, how many XLA kernels one iteration executes. A diagnostic,
+not a test: it prints what it measures.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
+import json
+import tempfile
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -87,12 +92,30 @@ def parts(opt: jaxmpc.Options, N: int) -> dict:
     }
 
 
+def thunks_per_call(fn, args, calls: int = 5) -> float:
+    """XLA:CPU thunks (kernels) executed per call of the jitted ``fn(*args)``, counted in a
+    ``jax.profiler`` trace (its leaf events; the executor's own events left out)."""
+    f = jax.jit(fn)
+    jax.block_until_ready(f(*args))
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d)
+        for _ in range(calls):
+            jax.block_until_ready(f(*args))
+        jax.profiler.stop_trace()
+        (path,) = Path(d).glob("**/*.trace.json.gz")
+        events = json.loads(gzip.decompress(path.read_bytes()))["traceEvents"]
+    skip = ("$", "ThunkExecutor", "PjitFunction", "CommonPjRt", "while", "end:")
+    leaves = [e for e in events if e.get("ph") == "X" and not e["name"].startswith(skip)]
+    return len(leaves) / calls
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.profile_solver", description=__doc__.splitlines()[0]
     )
     ap.add_argument("--batches", default="50,500")
     ap.add_argument("--repeats", type=int, default=10, help="best of this many timed calls")
+    ap.add_argument("--thunks", action="store_true", help="also count the XLA thunks one iteration executes")
     args = ap.parse_args(argv)
     for b in (int(x) for x in args.batches.split(",")):
         N, data = problems(b)
@@ -104,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, fn in fns.items():
             us = per_problem_us(jax.vmap(fn, axis_name=AXIS), data, b, args.repeats)
             print(f"  {name:36s} {us:8.1f} µs per problem")
+        if args.thunks:
+            n = thunks_per_call(jax.vmap(fns["one iteration"], axis_name=AXIS), data)
+            print(f"  one iteration: {n:,.0f} XLA thunks executed per call (the whole batch)")
     return 0
 
 
