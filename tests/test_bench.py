@@ -1,8 +1,10 @@
 """The benchmark's command line: solver options for ablations (python -m vhmpc_jax.bench)."""
 
+import argparse
+
 import pytest
 
-from vhmpc_jax.bench import solver_options
+from vhmpc_jax.bench import lanes_arg, solver_options
 
 
 def test_solver_options_are_parsed_as_their_fields_types():
@@ -27,3 +29,11 @@ def test_bad_solver_options_are_refused_by_name(item, message):
     with pytest.raises(ValueError, match=message) as e:
         solver_options([item])
     assert repr(item) in str(e.value)
+
+
+def test_lanes_are_one_width_or_decreasing_widths():
+    assert lanes_arg("16") == (16,)
+    assert lanes_arg("16,2") == (16, 2)
+    for bad in ("16,16", "2,16", "0", "sixteen", "16,"):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            lanes_arg(bad)

@@ -159,7 +159,9 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
 def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, robot, seed, n, delta):
     # The solver's Newton step comes from a Riccati recursion over the stages: it must be
     # the solution of the condensed system (K + δI) Δu = −g, and the count of negative
-    # pivots must be the number of eigenvalues of K + δI below 0 (Sylvester's law).
+    # pivots must be the number of eigenvalues of K + δI below 0 (Sylvester's law); the
+    # slope ∇f·Δu the merit weight uses, taken from the forward pass's states, must be the
+    # condensed gradient's (tolerance: rounding of sums over 20 stages).
     rng = np.random.default_rng(seed)
     w = batched.weights(robot, 1.0)
     x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
@@ -175,6 +177,12 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
     _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
     eig = np.linalg.eigvalsh(K)
     assert int(neg) == int(np.sum(eig < 0))
+    pb = jaxmpc._Problem(w, _obs(evaluation), x0, jnp.asarray(evaluation.goal), n, jaxmpc.Options(), N_MAX)
+    zeros = jnp.zeros(N_MAX * CAP + 4 * N_MAX)  # inequalities and slacks: not looked at here
+    slope = pb._lq_step(sm, zeros, zeros, Kr, kr)[2]
+    want_slope = float(np.dot(np.asarray(d.grad_f), np.asarray(dU).reshape(-1)))
+    scale = 1.0 + np.abs(np.asarray(d.grad_f)).max() * np.abs(dU).max()
+    assert abs(float(slope) - want_slope) <= 1e-10 * scale
     if np.min(np.abs(eig)) > 1e-6:  # away from singular: the step is K⁻¹(−∇f)
         want = np.linalg.solve(K, -np.asarray(d.grad_f))
         assert np.allclose(np.asarray(dU).reshape(-1), want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
@@ -392,11 +400,12 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
 
 
 def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
-    # Six episodes through two lanes (one per device on two devices, so each lane takes
-    # three episodes in turn): every episode must be the batched loop's, step for step
-    # (tolerance 1e-6 m / 1e-6 in the controls: the two batch differently, so their
-    # float64 rounding differs; converged solves agree far below that), with the same
-    # horizons, iterations, number of solves and outcome.
+    # Six episodes through a narrowing pool, widths (4, 2): two lanes per device on two
+    # devices, so each device's three episodes take turns, then one lane once none waits
+    # (the busy lane moves into the narrower pool). Every episode must be the batched
+    # loop's, step for step (tolerance 1e-6 m / 1e-6 in the controls: the two batch
+    # differently, so their float64 rounding differs; converged solves agree far below
+    # that), with the same horizons, iterations, number of solves and outcome.
     from vhmpc_jax.loop import pool
 
     jobs = (
@@ -407,7 +416,7 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
     order = [0, 1, 2, 2, 0, 1]
-    got = pool.make_pool_runner(robot, _loop_static(robot), 2)(
+    got = pool.make_pool_runner(robot, _loop_static(robot), (4, 2))(
         jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order]))
     )
     for j, i in enumerate(order):
@@ -423,6 +432,18 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
         for field in ("steps", "reached_goal", "collided", "timed_out"):
             assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
+
+
+def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
+    from vhmpc_jax.loop import pool
+
+    assert pool.widths(8) == (8, 1)
+    assert pool.widths(64) == (64, 8, 1)
+    assert pool.widths(7) == (7,)  # 7 // 8 = 0 lanes: no narrower pool
+    assert pool.widths(64, factor=4, floor=4) == (64, 16, 4)
+    assert pool.widths(64, factor=1) == (64,)
+    with pytest.raises(ValueError, match="lanes 0"):
+        pool.widths(0)
 
 
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):

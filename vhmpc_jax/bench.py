@@ -67,6 +67,17 @@ def solver_options(items: list[str]) -> dict:
     return out
 
 
+def lanes_arg(text: str) -> tuple[int, ...]:
+    """``--lanes``: one width or comma-separated decreasing widths ("16" or "16,2")."""
+    try:
+        ws = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--lanes {text!r}: expected integers separated by commas") from None
+    if any(w < 1 for w in ws) or any(b >= a for a, b in zip(ws, ws[1:], strict=False)):
+        raise argparse.ArgumentTypeError(f"--lanes {text!r}: expected positive, decreasing widths")
+    return ws
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
@@ -76,9 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the benchmark population")
     ap.add_argument(
         "--lanes",
-        type=int,
+        type=lanes_arg,
         default=None,
-        help="the pool's lanes (default: vhmpc_jax.loop.pool.default_lanes)",
+        help="the pool's widths over all devices, e.g. 16 or 16,2 (narrowing: vhmpc_jax.loop.pool."
+        "run_pool; default: vhmpc_jax.loop.pool.default_lanes)",
     )
     ap.add_argument("--no-lockstep", action="store_true", help="measure the pool only")
     ap.add_argument(
@@ -144,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             "timed_out_or_collided": int((~reached).sum()),
         }
         print(
-            f"JAX pool, batch {b}, {lanes_used[b]} lanes: {rates[b]:.2f} episodes/s "
+            f"JAX pool, batch {b}, lanes {','.join(map(str, lanes_used[b]))}: {rates[b]:.2f} episodes/s "
             f"(compile {compile_s[b]:.1f} s; iterations per solve {iters[b]['mean_per_solve']:.1f})",
             flush=True,
         )

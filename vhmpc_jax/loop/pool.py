@@ -44,6 +44,11 @@ from vhmpc_jax.loop.batched import (
 from vhmpc_jax.solvers import jaxmpc
 
 DEVICE_AXIS = "devices"
+# The default narrowing (widths): by 8, down to one lane per device. On this CPU 8 lanes per
+# device, then 1, measured best (docs/jax.md).
+NARROW_FACTOR = 8
+NARROW_FLOOR = 1
+CPU_LANES = 8  # lanes per device on a CPU
 
 
 class Lane(NamedTuple):
@@ -106,16 +111,38 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     return nxt, rec, row, over, final
 
 
-def run_pool(robot: RobotConfig, st: Static, params: EpisodeParams, lanes: int, valid=None) -> Trace:
+def widths(lanes: int, factor: int = NARROW_FACTOR, floor: int = NARROW_FLOOR) -> tuple[int, ...]:
+    """The pool's widths from ``lanes``: each next one ``factor`` times narrower, down to
+    ``floor`` (by default ``widths(8) == (8, 1)``, ``widths(64) == (64, 8, 1)``; ``factor`` 1
+    or ``lanes`` < ``factor`` · ``floor``: no narrowing)."""
+    if lanes < 1 or factor < 1 or floor < 1:
+        raise ValueError(f"pool widths: lanes {lanes}, factor {factor}, floor {floor}: expected ≥ 1 each")
+    out = [lanes]
+    while factor > 1 and out[-1] // factor >= floor:
+        out.append(out[-1] // factor)
+    return tuple(out)
+
+
+def run_pool(
+    robot: RobotConfig, st: Static, params: EpisodeParams, lanes: int | tuple[int, ...], valid=None
+) -> Trace:
     """E episodes (params with a leading axis E) through ``lanes`` lanes: their Traces (E, ...).
 
-    ``valid`` (E,) bool: the episodes to run (the others are padding: never loaded, their
-    records zero); all by default."""
+    ``lanes``: a width, or decreasing widths (:func:`widths`): once no episode waits and
+    at most the next width's lanes are busy, the busy lanes move, as they are, into a pool
+    that narrow (a pass costs about a fixed part plus a part per lane, so the long
+    episodes that end a run cost less in a narrow pool; docs/jax.md). ``valid`` (E,)
+    bool: the episodes to run (the others are padding: never loaded, their records zero);
+    all by default."""
     st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
     if st.solver.differentiable:
         raise ValueError("run_pool: Options.differentiable is for the batched loop's scan (reverse mode)")
     E = params.start.shape[0]
-    L = min(lanes, E)
+    ws = (lanes,) if isinstance(lanes, int) else tuple(lanes)
+    if any(b >= a for a, b in zip(ws, ws[1:], strict=False)) or ws[-1] < 1:
+        raise ValueError(f"run_pool: lanes {lanes}: expected a width ≥ 1 or decreasing widths")
+    L = min(ws[0], E)
+    ws = (L, *(w for w in ws[1:] if w < L))
     valid = jnp.ones(E, bool) if valid is None else valid
     queue = jnp.nonzero(valid, size=E, fill_value=E)[0]  # the episodes to run, in order
     waiting = jnp.sum(valid)
@@ -154,7 +181,20 @@ def run_pool(robot: RobotConfig, st: Static, params: EpisodeParams, lanes: int, 
         lane_p = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), new_p, lane_p)
         return lane, lane_p, nxt + jnp.sum(load), bufs, finals
 
-    _, _, _, bufs, finals = jax.lax.while_loop(lambda s: jnp.any(s[0].busy), body, state)
+    for i, width in enumerate(ws):
+        if i > 0:
+            # the busy lanes (at most `width` of them), in lane order, into a narrower pool
+            keep = jnp.argsort(~state[0].busy, stable=True)[:width]
+            state = (*jax.tree.map(lambda a, keep=keep: a[keep], state[:2]), *state[2:])
+        after = ws[i + 1] if i + 1 < len(ws) else -1
+
+        def going(s, after=after):
+            lane, nxt = s[0], s[2]
+            narrow = (nxt >= waiting) & (jnp.sum(lane.busy) <= after)
+            return jnp.any(lane.busy) & ~narrow
+
+        state = jax.lax.while_loop(going, body, state)
+    _, _, _, bufs, finals = state
     return trace_of(bufs, finals)
 
 
@@ -163,15 +203,20 @@ def _b(mask, a):
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
-def pooled(robot: RobotConfig, st: Static, lanes: int):
+def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...]):
     """(jitted ``run_pool(params, valid)`` over every device, device count): a device runs
     its share of the episodes (a contiguous block; their count must be a multiple of the
-    device count) through ``lanes`` / devices lanes."""
+    device count) through ``lanes`` / devices lanes (each width of ``lanes``, for a
+    narrowing pool: see :func:`run_pool`)."""
     devices = jax.devices()
     n = len(devices)
-    if lanes % n:
-        raise ValueError(f"pool lanes {lanes}: expected a multiple of the device count {n}")
-    fn = lambda p, v: run_pool(robot, st, p, lanes // n, v)  # noqa: E731
+    ws = (lanes,) if isinstance(lanes, int) else tuple(lanes)
+    if not ws or any(w < 1 or w % n for w in ws):
+        raise ValueError(
+            f"pool lanes {lanes}: expected widths that are positive multiples of the device count {n}"
+        )
+    per = tuple(w // n for w in ws)
+    fn = lambda p, v: run_pool(robot, st, p, per, v)  # noqa: E731
     if n == 1:
         return jax.jit(fn), 1
     mesh = jax.sharding.Mesh(np.array(devices), (DEVICE_AXIS,))
@@ -180,7 +225,7 @@ def pooled(robot: RobotConfig, st: Static, lanes: int):
     return jax.jit(sm), n
 
 
-def make_pool_runner(robot: RobotConfig, st: Static, lanes: int):
+def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...]):
     """A jit-compiled function: batched EpisodeParams (E, ...) → Trace (E, ...), E episodes
     through ``lanes`` lanes over every device (:func:`pooled`); E is padded with copies of
     the last episode up to a multiple of the device count, and the padding dropped."""
@@ -204,10 +249,12 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int):
     return run
 
 
-def default_lanes(episodes: int) -> int:
-    """Lanes for ``episodes`` episodes: 8 per device on a CPU (measured best there,
-    docs/jax.md), a quarter of the episodes elsewhere (not measured), a multiple of the
-    device count."""
+def default_lanes(episodes: int) -> tuple[int, ...]:
+    """The pool's widths over every device for ``episodes`` episodes: on a CPU 8 lanes per
+    device, then 1 once no episode waits (:func:`widths`; measured best there, docs/jax.md),
+    elsewhere a quarter of the episodes, narrowed the same way (not measured); each a
+    multiple of the device count."""
     n = len(jax.devices())
-    per = 8 if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
-    return n * max(1, min(per, -(-episodes // n)))
+    each = -(-episodes // n)
+    per = CPU_LANES if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
+    return tuple(n * w for w in widths(max(1, min(per, each))))

@@ -364,7 +364,8 @@ def riccati(A, B, Q, q, PN, pN, delta):
 
 
 def lq_forward(K, k, A, B):
-    """Forward pass of the Riccati solution from x_0 = 0: states (N, 3) and controls (N, 2)."""
+    """Forward pass of the Riccati solution from x_0 = 0: states x_0..x_{N−1} (N, 3) and
+    controls (N, 2) (x_N: A_{N−1} x_{N−1} + B_{N−1} u_{N−1})."""
 
     def fwd(x, inp):
         Kk, kk, a, b = inp
@@ -532,8 +533,8 @@ class _Problem:
         return f - mu * jnp.sum(jnp.log(s)) + nu * jnp.sum(jnp.abs(g - s))
 
     def newton(self, u, s, z, mu, plain=False):
-        """(f, g, Δu, Δs) at (u, s, z, μ); ``plain``: no inertia correction (a solution's
-        system is positive definite), for the differentiated step."""
+        """(f, g, Δu, Δs, ∇f·Δu) at (u, s, z, μ); ``plain``: no inertia correction (a
+        solution's system is positive definite), for the differentiated step."""
         f, gu, _, model = self.linearize(u, z)
         return (f, gu, *self.step(model, gu, u, s, z, mu, plain))
 
@@ -554,7 +555,8 @@ class _Problem:
         return f, jnp.concatenate([c, u - self.lo, self.hi - u]), gl, model
 
     def step(self, model, gu, u, s, z, mu, plain=False):
-        """The Newton step (Δu, Δs) at (u, s, z, μ) from the model of :meth:`linearize`."""
+        """The Newton step (Δu, Δs) at (u, s, z, μ) from the model of :meth:`linearize`, and
+        the objective's slope ∇f·Δu along it (for the merit weight, :func:`_merit_weight`)."""
         if self.opt.linear_solver == "riccati":
             return self._riccati_step(model, gu, s, z, mu, plain)
         return self._dense_step(model, gu, u, s, z, mu, plain)
@@ -588,7 +590,7 @@ class _Problem:
         K = K + shift * eye
         rhs = -d.grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
-        return du, J @ du + (gu - s)
+        return du, J @ du + (gu - s), d.grad_f @ du
 
     def _riccati_step(self, sm: StageModel, gu, s, z, mu, plain):
         opt, N, d_rows, nu_ = self.opt, self.N, self.d_rows, 2 * self.N
@@ -646,11 +648,16 @@ class _Problem:
         return self._lq_step(sm, gu, s, K, k)
 
     def _lq_step(self, sm: StageModel, gu, s, K, k):
-        """(Δu, Δs) from the Riccati gains (K, k) of the shifted system."""
+        """(Δu, Δs, ∇f·Δu) from the Riccati gains (K, k) of the shifted system. The forward
+        pass's states are the rollout's tangent along Δu (x_0 fixed), so the slope is
+        Σ_k gy_k·(Δx_k, Δu_k) + gN·Δx_N with no further pass through the dynamics."""
         dX, dU = lq_forward(K, k, sm.A, sm.B)
         du = dU.reshape(-1)
-        dc = jnp.einsum("kcy,ky->kc", sm.Cy, jnp.concatenate([dX, dU], axis=1)).reshape(-1)
-        return du, jnp.concatenate([dc, du, -du]) + (gu - s)
+        dY = jnp.concatenate([dX, dU], axis=1)
+        dc = jnp.einsum("kcy,ky->kc", sm.Cy, dY).reshape(-1)
+        dxN = sm.A[-1] @ dX[-1] + sm.B[-1] @ dU[-1]
+        slope = jnp.sum(sm.gy * dY) + jnp.dot(sm.gN, dxN)
+        return du, jnp.concatenate([dc, du, -du]) + (gu - s), slope
 
 
 class _State(NamedTuple):
@@ -684,13 +691,13 @@ def _start(pb: _Problem, U0, z0, warm, zb0=None) -> _State:
     return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False))
 
 
-def _merit_weight(pb: _Problem, u, s, z, mu, gu, du, ds):
-    """The least ℓ1 weight for the Newton step (Δu, Δs): above the duals (the merit is
-    exact) and large enough for the step to decrease the merit by at least
-    ρ·ν·‖g − s‖₁ to first order (Nocedal & Wright, eq. 18.36, without the curvature term):
-    ∇φᵀd ≤ (1 − ρ) ν ‖g − s‖₁ with φ the barrier objective, ρ = 0.1."""
+def _merit_weight(pb: _Problem, s, z, mu, gu, slope, ds):
+    """The least ℓ1 weight for the Newton step (Δu, Δs) (``slope``: ∇f·Δu): above the
+    duals (the merit is exact) and large enough for the step to decrease the merit by at
+    least ρ·ν·‖g − s‖₁ to first order (Nocedal & Wright, eq. 18.36, without the curvature
+    term): ∇φᵀd ≤ (1 − ρ) ν ‖g − s‖₁ with φ the barrier objective, ρ = 0.1."""
     opt = pb.opt
-    dphi = jax.jvp(pb.f, (u,), (du,))[1] - mu * jnp.sum(ds / s)
+    dphi = slope - mu * jnp.sum(ds / s)
     res = jnp.sum(jnp.abs(gu - s))
     need = jnp.where((dphi > 0) & (res > 0), dphi / (0.9 * jnp.where(res > 0, res, 1.0)), 0.0)
     return jnp.maximum(opt.nu_dual * jnp.max(z), jnp.minimum(need, opt.nu_max))
@@ -715,8 +722,8 @@ def _iteration(pb: _Problem, st: _State):
     if opt.mu_strategy == "monotone":
         done = pb.kkt_error(gl, gu, s, z, 0.0) <= opt.tol
         mu = _monotone_mu(pb, gl, gu, s, z, mu)
-    du, ds = pb.step(model, gu, u, s, z, mu)
-    nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, u, s, z, mu, gu, du, ds)))
+    du, ds, slope = pb.step(model, gu, u, s, z, mu)
+    nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, gu, slope, ds)))
     sig = z / s
     dz = mu / s - z - sig * ds
     # fraction to the boundary for s and z
