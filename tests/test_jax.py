@@ -434,6 +434,23 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    counts=st.lists(st.integers(0, 4), min_size=1, max_size=40),
+    group=st.integers(1, 45),
+)
+def test_first_definite_shift_is_the_grids_first_in_two_rounds(counts, group):
+    # The inertia correction's search for the first positive definite shift: for counts of
+    # negative eigenvalues that do not rise along the grid (as along increasing shifts) it
+    # must return what one round over the whole grid returns (argmax; index 0 where none).
+    neg = np.sort(np.asarray(counts))[::-1].copy()
+    shifts = jnp.arange(neg.size, dtype=jnp.float64)
+    negatives = lambda d: jnp.asarray(neg)[d.astype(jnp.int32)]  # noqa: E731
+    index, found = jaxmpc.first_definite(negatives, shifts, group)
+    assert bool(found) == bool(np.any(neg == 0))
+    assert int(index) == int(np.argmax(neg == 0))
+
+
 def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
     from vhmpc_jax.loop import pool
 

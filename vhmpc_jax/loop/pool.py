@@ -44,11 +44,11 @@ from vhmpc_jax.loop.batched import (
 from vhmpc_jax.solvers import jaxmpc
 
 DEVICE_AXIS = "devices"
-# The default narrowing (widths): by 8, down to one lane per device. On this CPU 8 lanes per
-# device, then 1, measured best (docs/jax.md).
+# The default narrowing (widths): by 8, down to one lane per device. On this CPU 16 lanes per
+# device, then 2, measured best (docs/jax.md).
 NARROW_FACTOR = 8
 NARROW_FLOOR = 1
-CPU_LANES = 8  # lanes per device on a CPU
+CPU_LANES = 16  # lanes per device on a CPU
 
 
 class Lane(NamedTuple):
@@ -250,8 +250,8 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...
 
 
 def default_lanes(episodes: int) -> tuple[int, ...]:
-    """The pool's widths over every device for ``episodes`` episodes: on a CPU 8 lanes per
-    device, then 1 once no episode waits (:func:`widths`; measured best there, docs/jax.md),
+    """The pool's widths over every device for ``episodes`` episodes: on a CPU 16 lanes per
+    device, then 2 once no episode waits (:func:`widths`; measured best there, docs/jax.md),
     elsewhere a quarter of the episodes, narrowed the same way (not measured); each a
     multiple of the device count."""
     n = len(jax.devices())

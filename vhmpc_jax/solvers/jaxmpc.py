@@ -363,6 +363,28 @@ def riccati(A, B, Q, q, PN, pN, delta):
     return K, k, neg
 
 
+def first_definite(negatives, shifts, group: int):
+    """(index, found) of the first of the increasing ``shifts`` at which the shifted system
+    has no negative eigenvalue (``negatives(shift) == 0``; index 0 where none has, as
+    ``argmax`` of all-false), in two rounds of recursions: the last shift of each group of
+    ``group``, then the others of the first group that ends definite. The count cannot
+    rise with the shift (K + δI ≻ 0 for every δ > −λ_min), so this is the first of the
+    whole grid, from about n/group + group recursions instead of n; ``group`` 1 or ≥ n
+    tests the grid in one round."""
+    n = shifts.shape[0]
+    if group <= 1 or group >= n:
+        zero = jax.vmap(negatives)(shifts) == 0
+        return jnp.argmax(zero), jnp.any(zero)
+    heads = jnp.minimum(jnp.arange(group - 1, n + group - 1, group), n - 1)
+    zero_h = jax.vmap(negatives)(shifts[heads]) == 0
+    g = jnp.argmax(zero_h)
+    inside = jnp.minimum(g * group + jnp.arange(group - 1), n - 1)
+    zero_i = jax.vmap(negatives)(shifts[inside]) == 0
+    found = jnp.any(zero_h)
+    index = jnp.where(jnp.any(zero_i), inside[jnp.argmax(zero_i)], heads[g])
+    return jnp.where(found, index, 0), found
+
+
 def lq_forward(K, k, A, B):
     """Forward pass of the Riccati solution from x_0 = 0: states x_0..x_{N−1} (N, 3) and
     controls (N, 2) (x_N: A_{N−1} x_{N−1} + B_{N−1} u_{N−1})."""
@@ -424,8 +446,11 @@ class Options(NamedTuple):
     # Sylvester's law on its pivots; "dense": the condensed 2N × 2N system, eigvalsh and an
     # LU solve (the first implementation, kept as the check of the other).
     linear_solver: str = "riccati"
-    inertia_coarse: int = 36  # shifts 1e-4·2^j tried at once to bracket −λ_min
+    inertia_coarse: int = 36  # shifts 1e-4·2^j that bracket −λ_min
     inertia_fine: int = 16  # then evenly inside the bracket: λ_min to 1/16 of it
+    # each grid searched in two rounds of recursions (first_definite): the group sizes of
+    # the coarse and the fine grid; a size ≥ the grid's tests it in one round
+    inertia_groups: tuple[int, int] = (6, 4)
     # Name of the vmap axis the solve runs under, if any: the bracketing of λ_min (needed in
     # in rare iterations) then runs only when some problem of the batch needs it.
     batch_axis: str | None = None
@@ -626,14 +651,12 @@ class _Problem:
         def corrected():
             """The gains of the system shifted by reg_indefinite − λ_min."""
             coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=dt)
-            neg_c = jax.vmap(negatives)(coarse)
-            j = jnp.argmax(neg_c == 0)  # the first positive definite shift
-            found = jnp.any(neg_c == 0)
+            j, found = first_definite(negatives, coarse, opt.inertia_groups[0])
             upper = jnp.where(found, coarse[j], 2.0 * coarse[-1])
             lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
             fine = lower + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=dt) / opt.inertia_fine
-            neg_f = jax.vmap(negatives)(fine)
-            minus_lmin = jnp.where(found, fine[jnp.argmax(neg_f == 0)], upper)
+            i, _ = first_definite(negatives, fine, opt.inertia_groups[1])
+            minus_lmin = jnp.where(found, fine[i], upper)
             return riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg_indefinite + minus_lmin)[:2]
 
         if opt.batch_axis is None:
