@@ -1,0 +1,124 @@
+"""Where one pass of the pool of lanes spends its time (docs/jax.md).
+
+    python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown]
+
+On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
+(threshold, expanded horizon) drawn with seed 0), one device: ``--lanes`` lanes start
+their episodes and the jit-compiled, vmapped pass of :mod:`vhmpc_jax.loop.pool` (one
+interior-point iteration in every lane, the end of a control step where a solve ends)
+runs ``--passes`` times; the best of three such runs is reported per pass. With
+``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop
+(XLA while loop: the stage-wise scans, the inertia correction's recursions) or top-level
+code each kernel belongs to. Run it under ``taskset -c 0`` to see one device on one core,
+as the bench's two devices share two. A diagnostic, not a test: it prints what it
+measures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gzip
+import json
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
+from vhmpc_jax.loop import batched, pool
+
+
+def lanes_of(robot, train, lanes: int, seed: int = 0):
+    """Episode parameters of ``lanes`` individuals drawn as the bench draws them."""
+    rng = np.random.default_rng(seed)
+    pop = np.column_stack([rng.uniform(0.2, 3.0, lanes), rng.integers(2, 21, lanes)])
+    one = batched.episode_params(train, robot, None, False, 1)
+    items = []
+    for th, big in pop:
+        rule = robot.with_rule(th, int(big)).horizon_rule
+        items.append(batched.with_rule(one, rule.k, rule.large_per_size))
+    return jax.device_put(jax.tree.map(jnp.asarray, batched.stack(items)), jax.devices()[0])
+
+
+def owners(hlo: str) -> tuple[dict, dict]:
+    """(instruction → the computation holding it, while body → its while instruction and
+    carry shapes)."""
+    owner, body_of, cur = {}, {}, None
+    for line in hlo.splitlines():
+        m = re.match(r"^%?([\w.\-]+) .*\{$", line)
+        if m and not line.startswith(" "):
+            cur = m.group(1)
+            continue
+        m = re.match(r"\s+(?:ROOT )?%?([\w.\-]+) = ", line)
+        if m and cur:
+            owner[m.group(1)] = cur
+        m = re.match(r"\s+(?:ROOT )?%?([\w.\-]+) = .* while\(.*body=%?([\w.\-]+)", line)
+        if m:  # named by its carry's first shapes (a Riccati recursion carries (…, 3, 3))
+            shapes = " ".join(re.findall(r"f64\[[\d,]*\]", line)[:3])
+            body_of[m.group(2)] = f"{m.group(1)}: {shapes}"
+    return owner, body_of
+
+
+def breakdown(fn, args, hlo: str, calls: int = 10) -> list[tuple[str, float, float]]:
+    """(computation, µs per call, kernels per call) from a profiler trace, largest first."""
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d)
+        for _ in range(calls):
+            args = (args[0], jax.block_until_ready(fn(*args)[0]))
+        jax.profiler.stop_trace()
+        (path,) = Path(d).glob("**/*.trace.json.gz")
+        events = json.loads(gzip.decompress(path.read_bytes()))["traceEvents"]
+    skip = ("$", "ThunkExecutor", "PjitFunction", "CommonPjRt", "while", "end:")
+    owner, body_of = owners(hlo)
+    time_of, count_of = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and not e["name"].startswith(skip):
+            o = owner.get(e["name"], "?")
+            o = f"loop {body_of[o]}" if o in body_of else o
+            time_of[o] += e["dur"]
+            count_of[o] += 1
+    return [(o, t / calls, count_of[o] / calls) for o, t in time_of.most_common()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments.profile_pool", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--lanes", default="8,16", help="comma-separated lane counts")
+    ap.add_argument("--passes", type=int, default=600, help="passes per timed run (from the episodes' start)")
+    ap.add_argument("--breakdown", action="store_true", help="also sum a profiler trace by loop")
+    args = ap.parse_args(argv)
+    robot = load_robot()
+    train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
+    st = batched.static_for(robot, train.time_limit, "fixed")
+    st = st._replace(solver=st.solver._replace(batch_axis=batched.BATCH_AXIS))
+    for L in (int(t) for t in args.lanes.split(",")):
+        p = lanes_of(robot, train, L)
+        lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))
+        passes = jax.jit(
+            jax.vmap(lambda p, lane: pool._pass(robot, st, p, lane), axis_name=batched.BATCH_AXIS)
+        )
+        jax.block_until_ready(passes(p, lanes0))
+        best = float("inf")
+        for _ in range(3):
+            lanes = lanes0
+            t0 = time.perf_counter()
+            for _ in range(args.passes):
+                lanes = passes(p, lanes)[0]
+            jax.block_until_ready(lanes)
+            best = min(best, (time.perf_counter() - t0) / args.passes)
+        print(f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane", flush=True)
+        if args.breakdown:
+            hlo = passes.lower(p, lanes).compile().as_text()
+            for name, us, kernels in breakdown(passes, (p, lanes), hlo)[:12]:
+                print(f"  {name[:70]:70s} {us:8.1f} µs per pass (traced), {kernels:5.0f} kernels")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
