@@ -454,10 +454,11 @@ def test_first_definite_shift_is_the_grids_first_in_two_rounds(counts, group):
 def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
     from vhmpc_jax.loop import pool
 
-    assert pool.widths(8) == (8, 1)
-    assert pool.widths(64) == (64, 8, 1)
+    assert pool.widths(16) == (16, 2)
+    assert pool.widths(4096) == (4096, 512)  # two levels: two compilations of the pass
+    assert pool.widths(64, levels=3) == (64, 8, 1)
     assert pool.widths(7) == (7,)  # 7 // 8 = 0 lanes: no narrower pool
-    assert pool.widths(64, factor=4, floor=4) == (64, 16, 4)
+    assert pool.widths(64, factor=4, floor=4, levels=5) == (64, 16, 4)
     assert pool.widths(64, factor=1) == (64,)
     with pytest.raises(ValueError, match="lanes 0"):
         pool.widths(0)

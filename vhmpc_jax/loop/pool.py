@@ -44,10 +44,12 @@ from vhmpc_jax.loop.batched import (
 from vhmpc_jax.solvers import jaxmpc
 
 DEVICE_AXIS = "devices"
-# The default narrowing (widths): by 8, down to one lane per device. On this CPU 16 lanes per
-# device, then 2, measured best (docs/jax.md).
+# The default narrowing (widths): once, by 8 (at least one lane per device; every width
+# compiles a pass of its own). On this CPU 16 lanes per device, then 2, measured best
+# (docs/jax.md).
 NARROW_FACTOR = 8
 NARROW_FLOOR = 1
+NARROW_LEVELS = 2
 CPU_LANES = 16  # lanes per device on a CPU
 
 
@@ -111,14 +113,19 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     return nxt, rec, row, over, final
 
 
-def widths(lanes: int, factor: int = NARROW_FACTOR, floor: int = NARROW_FLOOR) -> tuple[int, ...]:
+def widths(
+    lanes: int, factor: int = NARROW_FACTOR, floor: int = NARROW_FLOOR, levels: int = NARROW_LEVELS
+) -> tuple[int, ...]:
     """The pool's widths from ``lanes``: each next one ``factor`` times narrower, down to
-    ``floor`` (by default ``widths(8) == (8, 1)``, ``widths(64) == (64, 8, 1)``; ``factor`` 1
-    or ``lanes`` < ``factor`` · ``floor``: no narrowing)."""
-    if lanes < 1 or factor < 1 or floor < 1:
-        raise ValueError(f"pool widths: lanes {lanes}, factor {factor}, floor {floor}: expected ≥ 1 each")
+    ``floor``, at most ``levels`` of them (each compiles a pass of its own). By default
+    ``widths(16) == (16, 2)``, ``widths(4096) == (4096, 512)``; ``factor`` 1 or ``lanes`` <
+    ``factor`` · ``floor``: no narrowing."""
+    if min(lanes, factor, floor, levels) < 1:
+        raise ValueError(
+            f"pool widths: lanes {lanes}, factor {factor}, floor {floor}, levels {levels}: expected ≥ 1 each"
+        )
     out = [lanes]
-    while factor > 1 and out[-1] // factor >= floor:
+    while len(out) < levels and factor > 1 and out[-1] // factor >= floor:
         out.append(out[-1] // factor)
     return tuple(out)
 
