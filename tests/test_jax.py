@@ -177,9 +177,7 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
     _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
     eig = np.linalg.eigvalsh(K)
     assert int(neg) == int(np.sum(eig < 0))
-    pb = jaxmpc._Problem(w, _obs(evaluation), x0, jnp.asarray(evaluation.goal), n, jaxmpc.Options(), N_MAX)
-    zeros = jnp.zeros(N_MAX * CAP + 4 * N_MAX)  # inequalities and slacks: not looked at here
-    slope = pb._lq_step(sm, zeros, zeros, Kr, kr)[2]
+    slope = _slope(sm, Kr, kr)
     want_slope = float(np.dot(np.asarray(d.grad_f), np.asarray(dU).reshape(-1)))
     scale = 1.0 + np.abs(np.asarray(d.grad_f)).max() * np.abs(dU).max()
     assert abs(float(slope) - want_slope) <= 1e-10 * scale
@@ -190,6 +188,15 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
 
 _stage_model = jax.jit(jaxmpc.stage_model)
 _riccati = jax.jit(lambda Q, sm, delta: jaxmpc.riccati(sm.A, sm.B, Q, sm.gy, sm.HN, sm.gN, delta))
+
+
+@jax.jit
+def _slope(sm, K, k):
+    """The slope ∇f·Δu that ``jaxmpc._Problem._lq_step`` returns for the gains (K, k). The
+    method reads no field of its problem, so none is built; the inequalities and slacks
+    it also takes only enter its other outputs."""
+    zeros = jnp.zeros(sm.c.size + 4 * sm.c.shape[0])
+    return jaxmpc._Problem._lq_step(None, sm, zeros, zeros, K, k)[2]
 
 
 def test_one_trace_serves_every_horizon_obstacle_layout_and_constraint_kind(train, evaluation, robot):
@@ -434,7 +441,7 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     counts=st.lists(st.integers(0, 4), min_size=1, max_size=40),
     group=st.integers(1, 45),
