@@ -70,12 +70,11 @@ def solver_options(items: list[str]) -> dict:
 def lanes_arg(text: str) -> tuple[int, ...]:
     """``--lanes``: one width or comma-separated decreasing widths ("16" or "16,2")."""
     try:
-        ws = tuple(int(t) for t in text.split(","))
+        return pool.as_widths(tuple(int(t) for t in text.split(",")))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--lanes {text!r}: expected integers separated by commas") from None
-    if any(w < 1 for w in ws) or any(b >= a for a, b in zip(ws, ws[1:], strict=False)):
-        raise argparse.ArgumentTypeError(f"--lanes {text!r}: expected positive, decreasing widths")
-    return ws
+        raise argparse.ArgumentTypeError(
+            f"--lanes {text!r}: expected positive, decreasing integer widths separated by commas"
+        ) from None
 
 
 def main(argv: list[str] | None = None) -> int:

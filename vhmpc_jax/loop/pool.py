@@ -130,6 +130,15 @@ def widths(
     return tuple(out)
 
 
+def as_widths(lanes: int | tuple[int, ...]) -> tuple[int, ...]:
+    """``lanes`` as a tuple of widths: one width ≥ 1, or positive decreasing widths
+    (a ValueError names the value otherwise)."""
+    ws = (lanes,) if isinstance(lanes, int) else tuple(lanes)
+    if not ws or min(ws) < 1 or any(b >= a for a, b in zip(ws, ws[1:], strict=False)):
+        raise ValueError(f"pool lanes {lanes!r}: expected a width ≥ 1 or positive, decreasing widths")
+    return ws
+
+
 def run_pool(
     robot: RobotConfig, st: Static, params: EpisodeParams, lanes: int | tuple[int, ...], valid=None
 ) -> Trace:
@@ -145,9 +154,7 @@ def run_pool(
     if st.solver.differentiable:
         raise ValueError("run_pool: Options.differentiable is for the batched loop's scan (reverse mode)")
     E = params.start.shape[0]
-    ws = (lanes,) if isinstance(lanes, int) else tuple(lanes)
-    if any(b >= a for a, b in zip(ws, ws[1:], strict=False)) or ws[-1] < 1:
-        raise ValueError(f"run_pool: lanes {lanes}: expected a width ≥ 1 or decreasing widths")
+    ws = as_widths(lanes)
     L = min(ws[0], E)
     ws = (L, *(w for w in ws[1:] if w < L))
     valid = jnp.ones(E, bool) if valid is None else valid
@@ -217,11 +224,9 @@ def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...]):
     narrowing pool: see :func:`run_pool`)."""
     devices = jax.devices()
     n = len(devices)
-    ws = (lanes,) if isinstance(lanes, int) else tuple(lanes)
-    if not ws or any(w < 1 or w % n for w in ws):
-        raise ValueError(
-            f"pool lanes {lanes}: expected widths that are positive multiples of the device count {n}"
-        )
+    ws = as_widths(lanes)
+    if any(w % n for w in ws):
+        raise ValueError(f"pool lanes {lanes}: expected widths that are multiples of the device count {n}")
     per = tuple(w // n for w in ws)
     fn = lambda p, v: run_pool(robot, st, p, per, v)  # noqa: E731
     if n == 1:
