@@ -189,10 +189,19 @@ def run_pool(
         pos = nxt + jnp.cumsum(need) - 1
         load = need & (pos < waiting)
         cand = jnp.minimum(queue[jnp.clip(pos, 0, E - 1)], E - 1)
-        new_p = take(cand)
-        fresh = start(new_p, cand)
-        lane = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), fresh, lane)
-        lane_p = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), new_p, lane_p)
+
+        def loaded(lane, lane_p):
+            new_p = take(cand)
+            fresh = start(new_p, cand)
+            lane = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), fresh, lane)
+            lane_p = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), new_p, lane_p)
+            return lane, lane_p
+
+        # a real branch (the pool is not under vmap): most passes load nothing, and
+        # starting an episode (its first step: Algorithm 1, the warm start, the first
+        # iterate) in every lane cost 0.11 ms beside a 1.45 ms pass of 16 lanes (one core,
+        # a throwaway timing)
+        lane, lane_p = jax.lax.cond(jnp.any(load), loaded, lambda a, b: (a, b), lane, lane_p)
         return lane, lane_p, nxt + jnp.sum(load), bufs, finals
 
     for i, width in enumerate(ws):
