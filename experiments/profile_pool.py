@@ -27,22 +27,16 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from vhmpc_jax import bench
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.loop import batched, pool
 
 
 def lanes_of(robot, train, lanes: int, seed: int = 0):
     """Episode parameters of ``lanes`` individuals drawn as the bench draws them."""
-    rng = np.random.default_rng(seed)
-    pop = np.column_stack([rng.uniform(0.2, 3.0, lanes), rng.integers(2, 21, lanes)])
-    one = batched.episode_params(train, robot, None, False, 1)
-    items = []
-    for th, big in pop:
-        rule = robot.with_rule(th, int(big)).horizon_rule
-        items.append(batched.with_rule(one, rule.k, rule.large_per_size))
-    return jax.device_put(jax.tree.map(jnp.asarray, batched.stack(items)), jax.devices()[0])
+    params = bench.population_params(robot, train, bench.draw_population(lanes, seed))
+    return jax.device_put(params, jax.devices()[0])
 
 
 def owners(hlo: str) -> tuple[dict, dict]:

@@ -2,7 +2,10 @@
 
 import argparse
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vhmpc_jax.bench import lanes_arg, solver_options
 
@@ -37,3 +40,36 @@ def test_lanes_are_one_width_or_decreasing_widths():
     for bad in ("16,16", "2,16", "0", "sixteen", "16,"):
         with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
             lanes_arg(bad)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    n=st.integers(1, 12),
+    fork=st.integers(0, 11),
+    copies=st.integers(1, 5),
+    seed=st.integers(0, 10_000),
+)
+def test_sharing_counts_each_horizon_prefix_once(n, fork, copies, seed):
+    # experiments.sharing: `copies` copies of an episode of n solves share every solve;
+    # an episode that follows it up to step `fork` and then picks another horizon shares
+    # the steps before the fork and none after (its later steps have other prefixes, even
+    # where their horizons equal the first episode's).
+    from experiments.sharing import shared_work
+
+    rng = np.random.default_rng(seed)
+    fork = min(fork, n - 1)
+    S = n + 2  # padded steps, inactive
+    h = np.zeros((1, S), np.int32)
+    h[0, :n] = rng.integers(2, 21, n)
+    its = np.zeros((1, S), np.int32)
+    its[0, :n] = rng.integers(1, 31, n)
+    act = np.arange(S)[None] < n
+    r = shared_work(np.repeat(h, copies, 0), np.repeat(its, copies, 0), np.repeat(act, copies, 0))
+    assert (r["solves"], r["distinct_solves"]) == (copies * n, n)
+    assert r["iterations"] == copies * r["distinct_iterations"] == copies * its.sum()
+    other = h.copy()
+    other[0, fork] += 1
+    other_its = its + 1  # the forked episode's iterations differ from the fork on
+    r = shared_work(np.concatenate([h, other]), np.concatenate([its, other_its]), np.concatenate([act, act]))
+    assert r["distinct_solves"] == n + (n - fork)
+    assert r["distinct_iterations"] == its.sum() + other_its[0, fork:n].sum()

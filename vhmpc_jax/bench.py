@@ -67,6 +67,24 @@ def solver_options(items: list[str]) -> dict:
     return out
 
 
+def draw_population(size: int, seed: int = 0) -> np.ndarray:
+    """A tuner-like population (size, 2): (threshold m, expanded horizon) drawn uniformly
+    over the paper's decision space (thresholds 0.2–3.0 m, horizons 2–20)."""
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(0.2, 3.0, size), rng.integers(2, 21, size)])
+
+
+def population_params(robot, scenario, pop) -> batched.EpisodeParams:
+    """Batched EpisodeParams of Algorithm 1 episodes of ``scenario``, one per (threshold,
+    expanded horizon) row of ``pop``."""
+    one = batched.episode_params(scenario, robot, None, False, 1)
+    items = []
+    for th, big in pop:
+        rule = robot.with_rule(th, int(big)).horizon_rule
+        items.append(batched.with_rule(one, rule.k, rule.large_per_size))
+    return jax.tree.map(jnp.asarray, batched.stack(items))
+
+
 def lanes_arg(text: str) -> tuple[int, ...]:
     """``--lanes``: one width or comma-separated decreasing widths ("16" or "16,2")."""
     try:
@@ -110,9 +128,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # A population like the tuner's: (threshold, expanded horizon) drawn over the paper's
     # decision space, the same individuals for both solvers.
-    rng = np.random.default_rng(args.seed)
     biggest = max(batches)
-    pop = np.column_stack([rng.uniform(0.2, 3.0, biggest), rng.integers(2, 21, biggest)])
+    pop = draw_population(biggest, args.seed)
 
     t0 = time.perf_counter()
     for th, big in pop[: args.ipopt_episodes]:
@@ -127,11 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     rates, compile_s, mean_steps, iters = {}, {}, {}, {}
     lock_rates, lock_compile, lanes_used = {}, {}, {}
     for b in batches:
-        items = []
-        for th, big in pop[: b + (-b) % n_dev] if b <= biggest else []:
-            rule = robot.with_rule(th, int(big)).horizon_rule
-            items.append(batched.with_rule(one, rule.k, rule.large_per_size))
-        params = jax.tree.map(jnp.asarray, batched.stack(items))
+        params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
         lanes_used[b] = args.lanes or pool.default_lanes(b)
         runner = pool.make_pool_runner(robot, st, lanes_used[b])

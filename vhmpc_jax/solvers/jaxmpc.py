@@ -36,6 +36,7 @@ Everything here is for one problem; batching is ``jax.vmap`` at the edge.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -50,6 +51,29 @@ from vhmpc_jax.ops import jax_ops
 jax.config.update("jax_enable_x64", True)
 
 OPS = jax_ops()
+
+
+def _materialized(v):
+    """v, computed once into a buffer of its own: a reduction is never fused into its
+    consumers, so XLA cannot recompute v inside them (it does so for every output element
+    of a fused stage Hessian, each sin/cos 25 times); v + 0 = v."""
+    return jnp.sum(jnp.stack([v, jnp.zeros_like(v)]), axis=0)
+
+
+@jax.custom_jvp
+def _sin(a):
+    return _materialized(jnp.sin(a))
+
+
+@jax.custom_jvp
+def _cos(a):
+    return _materialized(jnp.cos(a))
+
+
+_sin.defjvp(lambda primals, tangents: (_sin(primals[0]), _cos(primals[0]) * tangents[0]))
+_cos.defjvp(lambda primals, tangents: (_cos(primals[0]), -_sin(primals[0]) * tangents[0]))
+# The same functions for the stage model's derivatives (every order of them materialized)
+DERIV_OPS = dataclasses.replace(OPS, sin=_sin, cos=_cos)
 FEASIBLE_TOL = 1e-4  # m, the constraint violation a feasible solution may keep (IPOPT's default)
 BOX_TOL = 1e-9  # how far outside its box a feasible solution's control may lie
 
@@ -110,9 +134,9 @@ def rollout(w: Weights, x0, U):
     return jnp.concatenate([x0[None], xs])
 
 
-def stage_constraints(w: Weights, obs: Obstacles, x, u):
-    """c_j(x, u) for every obstacle slot (C,): the problem's constraint at x_{k+1} = RK4(x, u)."""
-    x1 = step(w, x, u)
+def stage_constraints(w: Weights, obs: Obstacles, x, x1):
+    """c_j for every obstacle slot (C,): the problem's constraint between x_k = x and
+    x_{k+1} = x1 = RK4(x_k, u_k) (the rollout's next state)."""
 
     def one(code, params):
         return problem.obstacle_constraint(OPS, code, params, x, x1, w.radius, w.gamma)
@@ -154,7 +178,7 @@ def _weigh(mask, v):
 
 def constraint_values(w: Weights, obs: Obstacles, X, U, n, temperature: float = 0.0, relax: float = 1.0):
     """Constraint values (N, C) and their activity mask (stage < n and slot valid)."""
-    c = jax.vmap(lambda x, u: stage_constraints(w, obs, x, u))(X[:-1], U)
+    c = jax.vmap(lambda x, x1: stage_constraints(w, obs, x, x1))(X[:-1], X[1:])
     m, _ = masks(n, U.shape[0], temperature)
     return _relaxed(c, m, relax), activity(m, obs.valid)
 
@@ -215,7 +239,7 @@ def stage_model(
     kprev = 1.0 - w.gamma  # c = clearance(x_{k+1}) − (1 − γ)·clearance(x_k): problem.obstacle_constraint
 
     def dyn(y):
-        return step(w, y[:3], y[3:])
+        return rk4_step(DERIV_OPS, y[:3], y[3:], w.period)
 
     def clearances(pos):
         """problem.clearance (C,) of every slot at a position (it reads only px, py)."""
