@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vhmpc_jax.bench import draw_population
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.horizon import warm_start
 from vhmpc_jax.io.machine import describe
@@ -203,9 +204,7 @@ def closed_loop(quick: bool) -> dict:
 def tuner(individuals: int, seed: int) -> dict:
     robot = load_robot(RB / "paper_sim.toml")
     train = load_scenario(SC / "paper_train.toml")
-    rng = np.random.default_rng(seed)
-    thresholds = rng.uniform(0.2, 3.0, individuals)
-    larges = rng.integers(2, 21, individuals)
+    thresholds, larges = draw_population(individuals, seed).T
     rules = [robot.with_rule(t, int(h)).horizon_rule for t, h in zip(thresholds, larges, strict=True)]
     # through the pool of lanes, as the tuner's JAX evaluator runs them
     from vhmpc_jax.loop import pool

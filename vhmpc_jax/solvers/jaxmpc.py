@@ -119,8 +119,9 @@ class Solution(NamedTuple):
     lam_box: jax.Array | float = 0.0
 
 
-def step(w: Weights, x, u):
-    return rk4_step(OPS, x, u, w.period)
+def step(w: Weights, x, u, ops=OPS):
+    """x_{k+1} = RK4(x, u) over the period (``ops``: :data:`DERIV_OPS` where it is differentiated)."""
+    return rk4_step(ops, x, u, w.period)
 
 
 def rollout(w: Weights, x0, U):
@@ -239,7 +240,7 @@ def stage_model(
     kprev = 1.0 - w.gamma  # c = clearance(x_{k+1}) − (1 − γ)·clearance(x_k): problem.obstacle_constraint
 
     def dyn(y):
-        return rk4_step(DERIV_OPS, y[:3], y[3:], w.period)
+        return step(w, y[:3], y[3:], DERIV_OPS)
 
     def clearances(pos):
         """problem.clearance (C,) of every slot at a position (it reads only px, py)."""
