@@ -9,9 +9,10 @@ interior-point iteration in every lane, the end of a control step where a solve 
 runs ``--passes`` times; the best of three such runs is reported per pass. With
 ``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop
 (XLA while loop: the stage-wise scans, the inertia correction's recursions) or top-level
-code each kernel belongs to. Run it under ``taskset -c 0`` to see one device on one core,
-as the bench's two devices share two. A diagnostic, not a test: it prints what it
-measures.
+code each kernel belongs to, and the share of the kernels that evaluate sin or cos is
+printed (docs/jax.md: XLA recomputed them inside fused stage Hessians). Run it under
+``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
+diagnostic, not a test: it prints what it measures.
 """
 
 from __future__ import annotations
@@ -58,8 +59,9 @@ def owners(hlo: str) -> tuple[dict, dict]:
     return owner, body_of
 
 
-def breakdown(fn, args, hlo: str, calls: int = 10) -> list[tuple[str, float, float]]:
-    """(computation, µs per call, kernels per call) from a profiler trace, largest first."""
+def breakdown(fn, args, hlo: str, calls: int = 10) -> tuple[list[tuple[str, float, float]], float]:
+    """(computation, µs per call, kernels per call) from a profiler trace, largest first,
+    and the µs per call of the kernels that evaluate sin or cos (:func:`trig_kernels`)."""
     with tempfile.TemporaryDirectory() as d:
         jax.profiler.start_trace(d)
         for _ in range(calls):
@@ -76,7 +78,20 @@ def breakdown(fn, args, hlo: str, calls: int = 10) -> list[tuple[str, float, flo
             o = f"loop {body_of[o]}" if o in body_of else o
             time_of[o] += e["dur"]
             count_of[o] += 1
-    return [(o, t / calls, count_of[o] / calls) for o, t in time_of.most_common()]
+    rows = [(o, t / calls, count_of[o] / calls) for o, t in time_of.most_common()]
+    trig_names = trig_kernels(hlo)
+    trig = sum(e["dur"] for e in events if e.get("ph") == "X" and e["name"] in trig_names)
+    return rows, trig / calls
+
+
+def trig_kernels(hlo: str) -> set[str]:
+    """The fusions whose fused computation evaluates a sine or cosine."""
+    bodies = {c.split(" ", 1)[0].lstrip("%"): c for c in re.split(r"\n(?=\S)", hlo)}
+    out = set()
+    for m in re.finditer(r"%?([\w.\-]+) = \S+ fusion\(.*calls=%?([\w.\-]+)", hlo):
+        if re.search(r" (sine|cosine)\(", bodies.get(m.group(2), "")):
+            out.add(m.group(1))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,8 +124,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane", flush=True)
         if args.breakdown:
             hlo = passes.lower(p, lanes).compile().as_text()
-            for name, us, kernels in breakdown(passes, (p, lanes), hlo)[:12]:
+            rows, trig = breakdown(passes, (p, lanes), hlo)
+            for name, us, kernels in rows[:12]:
                 print(f"  {name[:70]:70s} {us:8.1f} µs per pass (traced), {kernels:5.0f} kernels")
+            total = sum(us for _, us, _ in rows)
+            print(f"  kernels evaluating sin/cos: {trig:.1f} of {total:.1f} µs per pass (traced)")
     return 0
 
 
