@@ -406,15 +406,44 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
         )
 
 
-def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
+@pytest.fixture(scope="module")
+def pool_runner(robot):
+    """The pool of the pool tests (widths 4, 2; one compilation per number of episodes)."""
+    from vhmpc_jax.loop import pool
+
+    return pool.make_pool_runner(robot, _loop_static(robot), (4, 2))
+
+
+def _assert_same_episodes(got, ref, pairs, iterations_apart=0):
+    """Episodes ``got[j]`` equal ``ref[i]`` for (j, i) in ``pairs``: the same solves,
+    horizons, iterations and outcome, states and controls within 1e-6 (two pools that
+    schedule differently round differently in float64; converged solves agree far below).
+    ``iterations_apart``: at most that many solves per episode whose iteration counts
+    differ, by at most 2 (a pass in another pool width runs code compiled for that width,
+    and a last-digit difference can move a solve's convergence test by an iteration)."""
+    for j, i in pairs:
+        act = np.asarray(ref.active[i])
+        assert np.array_equal(np.asarray(got.active[j]), act), j
+        for field, tol in (("x", 1e-6), ("u", 1e-6)):
+            diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
+            assert diff.max() <= tol, (field, j, diff.max())
+        assert np.array_equal(np.asarray(got.horizon[j])[act], np.asarray(ref.horizon[i])[act]), j
+        apart = np.abs(np.asarray(got.iterations[j]) - np.asarray(ref.iterations[i]))[act]
+        assert np.count_nonzero(apart) <= iterations_apart and apart.max() <= 2, (j, apart.max())
+        for field in ("steps", "reached_goal", "collided", "timed_out"):
+            assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
+        assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
+
+
+def test_pool_without_lockstep_gives_the_batched_loops_episodes(
+    runner, pool_runner, train, evaluation, robot
+):
     # Six episodes through a narrowing pool, widths (4, 2): two lanes per device on two
     # devices, so each device's three episodes take turns, then one lane once none waits
     # (the busy lane moves into the narrower pool). Every episode must be the batched
     # loop's, step for step (tolerance 1e-6 m / 1e-6 in the controls: the two batch
     # differently, so their float64 rounding differs; converged solves agree far below
     # that), with the same horizons, iterations, number of solves and outcome.
-    from vhmpc_jax.loop import pool
-
     jobs = (
         (train, ControllerSpec(None)),
         (evaluation, ControllerSpec(10, cbf=True)),
@@ -423,22 +452,86 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(runner, train, e
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
     order = [0, 1, 2, 2, 0, 1]
-    got = pool.make_pool_runner(robot, _loop_static(robot), (4, 2))(
-        jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order]))
+    got = pool_runner(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])))
+    _assert_same_episodes(got, ref, enumerate(order))
+
+
+def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runner, train, evaluation, robot):
+    # Six Algorithm 1 episodes: five of the training scenario (one class) and one of the
+    # evaluation scenario (a class of its own). The training rules are chosen to share:
+    # three equal ones, one with the same expanded horizon and a larger threshold (it
+    # parts where the robot crosses one threshold but not the other), one with another
+    # expanded horizon. The sharing pool must give every episode the unshared pool gives
+    # it (the tolerances of _assert_same_episodes) and run fewer lane-iterations: the
+    # two repeated episodes cost nothing, so at most 0.8 of the unshared pool's (0.65
+    # measured).
+    from vhmpc_jax.loop import pool
+
+    rules = [(1.0, 8), (1.0, 8), (1.3, 8), (2.0, 14), (1.0, 8)]
+    eps = []
+    for th, big in rules:
+        r = robot.with_rule(th, big).horizon_rule
+        eps.append(
+            batched.with_rule(batched.episode_params(train, robot, None, False, CAP), r.k, r.large_per_size)
+        )
+    r = robot.with_rule(1.0, 8).horizon_rule
+    eps.append(
+        batched.with_rule(batched.episode_params(evaluation, robot, None, False, CAP), r.k, r.large_per_size)
     )
-    for j, i in enumerate(order):
-        act = np.asarray(ref.active[i])
-        assert np.array_equal(np.asarray(got.active[j]), act), j
-        for field, tol in (("x", 1e-6), ("u", 1e-6)):
-            diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
-            assert diff.max() <= tol, (field, j, diff.max())
-        for field in ("horizon", "iterations"):
-            assert np.array_equal(
-                np.asarray(getattr(got, field)[j])[act], np.asarray(getattr(ref, field)[i])[act]
-            )
-        for field in ("steps", "reached_goal", "collided", "timed_out"):
-            assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
-        assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
+    params = jax.tree.map(jnp.asarray, batched.stack(eps))
+    assert pool.roots_of(params).tolist() == [0, 0, 0, 0, 0, 5]
+    ref, ran = pool_runner(params, stats=True)
+    shared = pool.make_pool_runner(robot, _loop_static(robot), (4, 2), share=True)
+    got, ran_shared = shared(params, stats=True)
+    _assert_same_episodes(got, ref, [(i, i) for i in range(6)], iterations_apart=2)
+    assert ran_shared["lane_passes"] <= 0.8 * ran["lane_passes"], (ran_shared, ran)
+    assert ran["lane_passes"] >= int(np.asarray(ref.iterations).sum())
+
+
+@settings(max_examples=200, deadline=None)
+@given(keys=st.lists(st.integers(-2, 6), min_size=1, max_size=30))
+def test_leaders_are_each_keys_first_index(keys):
+    # The sharing pool names a group by its first member: for each entry, the first
+    # index holding the same key; negative keys stand for themselves.
+    from vhmpc_jax.loop import pool
+
+    got = np.asarray(pool._leaders(jnp.asarray(keys, jnp.int32)))
+    want = [i if k < 0 else keys.index(k) for i, k in enumerate(keys)]
+    assert got.tolist() == want
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    classes=st.lists(st.integers(0, 2), min_size=2, max_size=24),
+    rules=st.data(),
+    n_dev=st.integers(1, 4),
+    real=st.data(),
+)
+def test_sharing_classes_and_device_blocks(classes, rules, n_dev, real, train, evaluation, robot):
+    # roots_of: the first episode of the same inputs but Algorithm 1's (k, largeHorizon);
+    # _alike_blocks: a permutation whose device blocks hold the real episodes (the first
+    # `count`) in even runs, sorted by class and rule, the padding after them.
+    from vhmpc_jax.loop import pool
+
+    base = [batched.episode_params(s, robot, None, False, CAP) for s in (train, evaluation)]
+    base.append(base[0]._replace(gamma=np.asarray(0.5)))  # another class: the CBF's γ differs
+    E = len(classes) + (-len(classes)) % n_dev
+    classes = classes + [classes[-1]] * (E - len(classes))
+    ks = rules.draw(st.lists(st.sampled_from([0.5, 1.0]), min_size=E, max_size=E))
+    eps = [batched.with_rule(base[c], k, 2.0) for c, k in zip(classes, ks, strict=True)]
+    params = batched.stack(eps)
+    roots = pool.roots_of(params)
+    assert roots.tolist() == [classes.index(c) for c in classes]
+    count = real.draw(st.integers(1, E))
+    order = pool._alike_blocks(params, count, n_dev)
+    assert sorted(order.tolist()) == list(range(E))
+    blocks = order.reshape(n_dev, E // n_dev)
+    n_real = (blocks < count).sum(axis=1)
+    assert n_real.max() - n_real.min() <= 1
+    for b, m in zip(blocks, n_real, strict=True):
+        assert np.all(b[:m] < count) and np.all(b[m:] >= count)
+    key = [(roots[i], ks[i]) for i in order[order < count]]
+    assert key == sorted(key)
 
 
 @settings(max_examples=40, deadline=None)

@@ -239,16 +239,14 @@ class Loop:
             steps=jnp.asarray(0, jnp.int32),
         )
 
-    def prepare(self, c: Carry) -> StepProblem:
-        st, p, N = self.st, self.p, self.st.n_max
-        at_goal = jnp.linalg.norm(c.x - p.goal) <= st.goal_tolerance
-        out_of_time = c.t >= p.time_limit - 1e-9
-        solve_now = ~c.done & ~at_goal & ~out_of_time
-        dist = _distances(p, c.x)
+    def rule_horizon(self, dist, prev_dist):
+        """The horizon of the episode's rule (its fixed horizon, else Algorithm 1) from the
+        obstacles' distances now and at the previous step: int32."""
+        st, p = self.st, self.p
         n_var = algorithm1(
             jnp,
             dist,
-            c.prev_dist,
+            prev_dist,
             self.sizes,
             p.valid,
             p.k,
@@ -257,7 +255,15 @@ class Loop:
             st.n_max,
             last=st.last_rule,
         )
-        n = jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
+        return jnp.where(p.fixed_horizon > 0, p.fixed_horizon, n_var).astype(jnp.int32)
+
+    def prepare(self, c: Carry) -> StepProblem:
+        st, p, N = self.st, self.p, self.st.n_max
+        at_goal = jnp.linalg.norm(c.x - p.goal) <= st.goal_tolerance
+        out_of_time = c.t >= p.time_limit - 1e-9
+        solve_now = ~c.done & ~at_goal & ~out_of_time
+        dist = _distances(p, c.x)
+        n = self.rule_horizon(dist, c.prev_dist)
         nu = n.astype(p.start.dtype)
         if self.policy is not None:
             inputs = HorizonInputs(dist, c.prev_dist, self.sizes, _headings(p, c.x), p.valid)

@@ -68,10 +68,11 @@ def _problem(loop: Loop, c: Carry, q: StepProblem) -> jaxmpc._Problem:
     return jaxmpc._Problem(loop.w, loop.obs, c.x, loop.p.goal, q.n_solver, loop.st.solver, loop.st.n_max)
 
 
-def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep) -> Lane:
-    """A lane at the start of episode ``ep`` (params ``p``): its first step prepared."""
+def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep, c: Carry | None = None) -> Lane:
+    """A lane at episode ``ep`` (params ``p``) from carry ``c`` (the episode's start by
+    default): its next step prepared."""
     loop = Loop(robot, st, p)
-    c = loop.init()
+    c = loop.init() if c is None else c
     q = loop.prepare(c)
     it = jaxmpc._start(_problem(loop, c, q), q.Ug, q.lam_g, c.has_prev, loop.box_duals(q))
     return Lane(c, q, it, jnp.asarray(0), jnp.asarray(True), jnp.asarray(ep, jnp.int32))
@@ -140,59 +141,76 @@ def as_widths(lanes: int | tuple[int, ...]) -> tuple[int, ...]:
 
 
 def run_pool(
-    robot: RobotConfig, st: Static, params: EpisodeParams, lanes: int | tuple[int, ...], valid=None
-) -> Trace:
-    """E episodes (params with a leading axis E) through ``lanes`` lanes: their Traces (E, ...).
+    robot: RobotConfig,
+    st: Static,
+    params: EpisodeParams,
+    lanes: int | tuple[int, ...],
+    valid=None,
+    roots=None,
+) -> tuple[Trace, PoolStats]:
+    """E episodes (params with a leading axis E) through ``lanes`` lanes: their Traces (E, ...)
+    and the pool's :class:`PoolStats`.
 
     ``lanes``: a width, or decreasing widths (:func:`widths`): once no episode waits and
     at most the next width's lanes are busy, the busy lanes move, as they are, into a pool
     that narrow (a pass costs about a fixed part plus a part per lane, so the long
     episodes that end a run cost less in a narrow pool; docs/jax.md). ``valid`` (E,)
     bool: the episodes to run (the others are padding: never loaded, their records zero);
-    all by default."""
+    all by default.
+
+    ``roots`` (E,) int32, optional: shared steps. ``roots[e]`` is the first episode whose
+    inputs equal episode ``e``'s but for Algorithm 1's k and largeHorizon (:func:`roots_of`).
+    Such episodes run the same control steps as long as their rules choose the same
+    horizons (the state, warm start and distances after k steps depend on the rule only
+    through the horizons chosen), so they run as one *group* in one lane: the group starts
+    as a class of equal episodes, and where its members' horizons for the next step part,
+    the members that leave form groups of their own (one per horizon), which wait for a
+    lane with the carry they leave at. A group is named by its first member; records are
+    kept per group, and each episode's are gathered back from the groups it belonged to
+    (:func:`_rebuild`). The result is the unshared pool's (``tests/test_jax.py``).
+    """
     st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
     if st.solver.differentiable:
         raise ValueError("run_pool: Options.differentiable is for the batched loop's scan (reverse mode)")
     E = params.start.shape[0]
+    share = roots is not None
     ws = as_widths(lanes)
     L = min(ws[0], E)
     ws = (L, *(w for w in ws[1:] if w < L))
     valid = jnp.ones(E, bool) if valid is None else valid
-    queue = jnp.nonzero(valid, size=E, fill_value=E)[0]  # the episodes to run, in order
-    waiting = jnp.sum(valid)
+    ids = jnp.arange(E, dtype=jnp.int32)
     take = lambda idx: jax.tree.map(lambda a: a[idx], params)  # noqa: E731
-    start = jax.vmap(lambda p, e: _start(robot, st, p, e))
+    start = jax.vmap(lambda p, e, c: _start(robot, st, p, e, c))
     passes = jax.vmap(lambda p, lane: _pass(robot, st, p, lane), axis_name=BATCH_AXIS)
+    inits = jax.vmap(lambda p: Loop(robot, st, p).init())
     first = take(jnp.arange(1))
-    _, rec0, _, _, carry0 = jax.eval_shape(lambda p: passes(p, start(p, jnp.arange(1))), first)
+    _, rec0, _, _, carry0 = jax.eval_shape(lambda p: passes(p, start(p, jnp.arange(1), None)), first)
     rec0, carry0 = (
         jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), t) for t in (rec0, carry0)
     )
     bufs = jax.tree.map(lambda r: jnp.zeros((E, st.steps, *r.shape), r.dtype), rec0)
     finals = jax.tree.map(lambda r: jnp.zeros((E, *r.shape), r.dtype), carry0)
-    first_eps = jnp.minimum(queue[:L], E - 1)
-    lane_p = take(first_eps)
-    lanes0 = start(lane_p, first_eps)
-    lanes0 = lanes0._replace(busy=jnp.arange(L) < waiting)
-    state = (lanes0, lane_p, jnp.minimum(waiting, L), bufs, finals)
+    if share:
+        # every episode in its class's group; only the groups wait (from the loop's start)
+        # (and a class's members apart by their first step's horizon)
+        c0 = inits(params)
+        n0 = jax.vmap(lambda p, c: Loop(robot, st, p).prepare(c).n)(params, c0)
+        group = _leaders(jnp.where(valid, roots, ids).astype(jnp.int32) * (st.n_max + 1) + n0)
+        pending = valid & (group == ids)
+        tree = _Tree(group, ids, jnp.zeros(E, jnp.int32), c0)
+    else:
+        pending, tree = valid, None
 
-    def body(state):
-        lane, lane_p, nxt, bufs, finals = state
-        lane, rec, row, over, final = passes(lane_p, lane)
-        ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
-        bufs = jax.tree.map(lambda b, r: b.at[ep_rec, jnp.maximum(row, 0)].set(r, mode="drop"), bufs, rec)
-        finals = jax.tree.map(
-            lambda f, v: f.at[jnp.where(over, lane.ep, E)].set(v, mode="drop"), finals, final
-        )
-        # idle lanes take the next waiting episodes, in lane order
+    def load(lane, lane_p, pending, tree):
+        """Idle lanes take the waiting episodes (groups), first the lowest-numbered, in lane order."""
         need = ~lane.busy
-        pos = nxt + jnp.cumsum(need) - 1
-        load = need & (pos < waiting)
-        cand = jnp.minimum(queue[jnp.clip(pos, 0, E - 1)], E - 1)
+        cand = jnp.nonzero(pending, size=lane.busy.shape[0], fill_value=E)[0][jnp.cumsum(need) - 1]
+        load = need & (cand < E)
+        cand = jnp.minimum(cand, E - 1)
 
         def loaded(lane, lane_p):
             new_p = take(cand)
-            fresh = start(new_p, cand)
+            fresh = start(new_p, cand, None if tree is None else jax.tree.map(lambda a: a[cand], tree.carry))
             lane = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), fresh, lane)
             lane_p = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), new_p, lane_p)
             return lane, lane_p
@@ -202,23 +220,174 @@ def run_pool(
         # iterate) in every lane cost 0.11 ms beside a 1.45 ms pass of 16 lanes (one core,
         # a throwaway timing)
         lane, lane_p = jax.lax.cond(jnp.any(load), loaded, lambda a, b: (a, b), lane, lane_p)
-        return lane, lane_p, nxt + jnp.sum(load), bufs, finals
+        return lane, lane_p, pending.at[jnp.where(load, cand, E)].set(False, mode="drop")
 
-    for i, width in enumerate(ws):
-        if i > 0:
-            # the busy lanes (at most `width` of them), in lane order, into a narrower pool
-            keep = jnp.argsort(~state[0].busy, stable=True)[:width]
-            state = (*jax.tree.map(lambda a, keep=keep: a[keep], state[:2]), *state[2:])
+    # the first L waiting episodes into idle lanes (their contents are replaced)
+    idle = start(take(jnp.zeros(L, jnp.int32)), jnp.zeros(L, jnp.int32), None)
+    lanes0, lane_p0, pending = load(
+        idle._replace(busy=jnp.zeros(L, bool)), take(jnp.zeros(L, jnp.int32)), pending, tree
+    )
+    state = (
+        lanes0,
+        lane_p0,
+        pending,
+        tree,
+        bufs,
+        finals,
+        PoolStats(jnp.zeros(1, jnp.int32), jnp.zeros(1, jnp.int32)),
+    )
+
+    def body(state):
+        lane, lane_p, pending, tree, bufs, finals, stats = state
+        stats = PoolStats(stats.passes + 1, stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32))
+        lane, rec, row, over, final = passes(lane_p, lane)
+        ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
+        bufs = jax.tree.map(lambda b, r: b.at[ep_rec, jnp.maximum(row, 0)].set(r, mode="drop"), bufs, rec)
+        finals = jax.tree.map(
+            lambda f, v: f.at[jnp.where(over, lane.ep, E)].set(v, mode="drop"), finals, final
+        )
+        if share:
+            pending, tree = _fork(robot, st, params, lane, pending, tree)
+        lane, lane_p, pending = load(lane, lane_p, pending, tree)
+        return lane, lane_p, pending, tree, bufs, finals, stats
+
+    def work(s):
+        return jnp.any(s[0].busy) | jnp.any(s[2])
+
+    def overflow(s):
+        # (after a pass, waiting groups with every lane busy: a narrow pool gives way)
+        return jnp.any(s[2]) & jnp.all(s[0].busy)
+
+    def level(i, state):
+        """Passes at width ``ws[i]`` and, where at most ``ws[i + 1]`` lanes are busy and
+        none waits, at the narrower widths; a narrower width returns its lanes to this
+        one where groups wait and all its lanes are busy (only sharing forks groups)."""
         after = ws[i + 1] if i + 1 < len(ws) else -1
 
-        def going(s, after=after):
-            lane, nxt = s[0], s[2]
-            narrow = (nxt >= waiting) & (jnp.sum(lane.busy) <= after)
-            return jnp.any(lane.busy) & ~narrow
+        def narrow(s):
+            return ~jnp.any(s[2]) & (jnp.sum(s[0].busy) <= after)
 
-        state = jax.lax.while_loop(going, body, state)
-    _, _, _, bufs, finals = state
-    return trace_of(bufs, finals)
+        def going(s):
+            return work(s) & ~narrow(s) & ~((i > 0) & overflow(s))
+
+        if after < 0:
+            return jax.lax.while_loop(going, body, state)
+
+        def narrower(s):
+            # the busy lanes (at most `after` of them), in lane order, into a narrower pool
+            keep = jnp.argsort(~s[0].busy, stable=True)[:after]
+            inner = level(i + 1, (*jax.tree.map(lambda a: a[keep], s[:2]), *s[2:]))
+            back = jax.tree.map(lambda a, b: a.at[keep].set(b), s[:2], inner[:2])
+            return (*back, *inner[2:])
+
+        def outer(s):
+            s = jax.lax.while_loop(going, body, s)
+            return jax.lax.cond(work(s) & narrow(s), narrower, lambda s: s, s)
+
+        return jax.lax.while_loop(lambda s: work(s) & ~((i > 0) & overflow(s)), outer, state)
+
+    state = level(0, state)
+    _, _, _, tree, bufs, finals, stats = state
+    if share:
+        bufs, finals = _rebuild(st, tree, bufs, finals)
+    return trace_of(bufs, finals), stats
+
+
+class PoolStats(NamedTuple):
+    """What a pool ran, per device (1,) each: its passes, and its busy lanes summed over
+    them (the interior-point iterations it ran, with the passes that end an episode
+    without a solve)."""
+
+    passes: jax.Array
+    lane_passes: jax.Array
+
+
+class _Tree(NamedTuple):
+    """The groups of a sharing pool, each named by its first member (an episode index)."""
+
+    group: jax.Array  # (E,) int32: each episode's group
+    parent: jax.Array  # (E,) int32: the group a group left (itself for a class's group)
+    fork_row: jax.Array  # (E,) int32: a group's first step of its own (0 for a class's group)
+    carry: Carry  # (E, ...): the carry a waiting group starts from
+
+
+def _fork(robot: RobotConfig, st: Static, params: EpisodeParams, lane: Lane, pending, tree: _Tree):
+    """Split the groups whose step ended in this pass where their members' next horizons
+    differ from the lane's (the horizon its first member's rule chose): the leaving
+    members of each horizon form a group named by its first member, which waits with the
+    lane's carry. The lane's own first member never leaves."""
+    E, L = pending.shape[0], lane.busy.shape[0]
+    ids = jnp.arange(E, dtype=jnp.int32)
+    moved = lane.busy & (lane.count == 0) & lane.q.solve_now  # a new step prepared in this pass
+    slot = (
+        jnp.full(E, -1, jnp.int32)
+        .at[jnp.where(lane.busy, lane.ep, E)]
+        .set(jnp.arange(L, dtype=jnp.int32), mode="drop")
+    )
+    li = slot[tree.group]
+    at = jnp.maximum(li, 0)
+    n = jax.vmap(lambda p, d, pd: Loop(robot, st, p).rule_horizon(d, pd))(
+        params, lane.q.dist[at], lane.c.prev_dist[at]
+    )
+    split = (li >= 0) & moved[at] & (n != lane.q.n[at]) & (ids != tree.group)
+
+    def apart(pending, tree):
+        group = jnp.where(split, _leaders(jnp.where(split, tree.group * (st.n_max + 1) + n, -1)), tree.group)
+        new = split & (group == ids)
+        to = jnp.where(new, ids, E)
+        carry = jax.tree.map(lambda b, v: b.at[to].set(v[at], mode="drop"), tree.carry, lane.c)
+        return pending | new, _Tree(
+            group,
+            tree.parent.at[to].set(tree.group, mode="drop"),
+            tree.fork_row.at[to].set(lane.c.steps[at], mode="drop"),
+            carry,
+        )
+
+    return jax.lax.cond(jnp.any(split), apart, lambda a, b: (a, b), pending, tree)
+
+
+def _leaders(key):
+    """For each entry of ``key`` (E,) int, the first index with the same key (keys < 0:
+    each its own)."""
+    E = key.shape[0]
+    ids = jnp.arange(E, dtype=jnp.int32)
+    order = jnp.lexsort((ids, key))  # by key, then index
+    k = key[order]
+    head = jnp.concatenate([jnp.ones(1, bool), k[1:] != k[:-1]])
+    first = jax.lax.cummax(jnp.where(head, jnp.arange(E), 0))
+    out = jnp.zeros(E, jnp.int32).at[order].set(order[first].astype(jnp.int32))
+    return jnp.where(key < 0, ids, out)
+
+
+def _rebuild(st: Static, tree: _Tree, bufs, finals):
+    """Each episode's records (E, S, ...) and final carry from its groups': step j from the
+    last group it belonged to whose own steps start at or before j."""
+
+    def back(g, j):
+        g = jax.lax.while_loop(
+            lambda g: jnp.any(tree.fork_row[g] > j),
+            lambda g: jnp.where(tree.fork_row[g] > j, tree.parent[g], g),
+            g,
+        )
+        return g, g
+
+    _, src = jax.lax.scan(back, tree.group, jnp.arange(st.steps - 1, -1, -1))
+    src = src[::-1].T  # (E, S)
+    rows = jnp.arange(st.steps)[None]
+    bufs = jax.tree.map(lambda b: b[src, rows], bufs)
+    return bufs, jax.tree.map(lambda f: f[tree.group], finals)
+
+
+def roots_of(params: EpisodeParams) -> np.ndarray:
+    """(E,) int32: for each episode, the first episode whose inputs equal its own but for
+    Algorithm 1's k and largeHorizon (the episodes that can share steps; :func:`run_pool`)."""
+    fields = [
+        np.asarray(getattr(params, f)) for f in EpisodeParams._fields if f not in ("k", "large_per_size")
+    ]
+    E = fields[0].shape[0]
+    rows = np.concatenate([f.reshape(E, -1).astype(np.float64) for f in fields], axis=1)
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    return first[inverse.reshape(-1)].astype(np.int32)
 
 
 def _b(mask, a):
@@ -226,48 +395,89 @@ def _b(mask, a):
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
-def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...]):
-    """(jitted ``run_pool(params, valid)`` over every device, device count): a device runs
-    its share of the episodes (a contiguous block; their count must be a multiple of the
-    device count) through ``lanes`` / devices lanes (each width of ``lanes``, for a
-    narrowing pool: see :func:`run_pool`)."""
+def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: bool = False):
+    """(jitted ``run_pool(params, valid[, roots])`` over every device, device count): a
+    device runs its share of the episodes (a contiguous block; their count must be a
+    multiple of the device count) through ``lanes`` / devices lanes (each width of
+    ``lanes``, for a narrowing pool: see :func:`run_pool`); ``share``: the function also
+    takes the ``roots`` of :func:`run_pool` (a device's block's own indices)."""
     devices = jax.devices()
     n = len(devices)
     ws = as_widths(lanes)
     if any(w % n for w in ws):
         raise ValueError(f"pool lanes {lanes}: expected widths that are multiples of the device count {n}")
     per = tuple(w // n for w in ws)
-    fn = lambda p, v: run_pool(robot, st, p, per, v)  # noqa: E731
+    if share:
+        fn = lambda p, v, r: run_pool(robot, st, p, per, v, r)  # noqa: E731
+    else:
+        fn = lambda p, v: run_pool(robot, st, p, per, v)  # noqa: E731
     if n == 1:
         return jax.jit(fn), 1
     mesh = jax.sharding.Mesh(np.array(devices), (DEVICE_AXIS,))
     spec = jax.sharding.PartitionSpec(DEVICE_AXIS)
-    sm = jax.shard_map(fn, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)
+    specs = (spec,) * (3 if share else 2)
+    sm = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=spec, check_vma=False)
     return jax.jit(sm), n
 
 
-def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...]):
+def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: bool = False):
     """A jit-compiled function: batched EpisodeParams (E, ...) → Trace (E, ...), E episodes
     through ``lanes`` lanes over every device (:func:`pooled`); E is padded with copies of
-    the last episode up to a multiple of the device count, and the padding dropped."""
-    jitted, n_dev = pooled(robot, st, lanes)
+    the last episode up to a multiple of the device count, and the padding dropped.
+    ``share``: the episodes that differ only in Algorithm 1's parameters share the steps
+    they have in common (:func:`run_pool`'s groups, within each device's block)."""
+    jitted, n_dev = pooled(robot, st, lanes, share)
 
-    def run(params: EpisodeParams, count: int | None = None) -> Trace:
+    def run(params: EpisodeParams, count: int | None = None, stats: bool = False):
         """The Traces of the first ``count`` episodes (all by default; the others are
-        padding that keeps the shape, and the compilation, and costs no lane time)."""
+        padding that keeps the shape, and the compilation, and costs no lane time);
+        ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices)."""
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)
-        # episode i to device i mod n, so that each device gets its share of the real ones
         E = e + pad
-        order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)
+        if share:
+            order = _alike_blocks(params, count, n_dev)
+        else:
+            # episode i to device i mod n, so that each device gets its share of the real ones
+            order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)
         inverse = np.argsort(order)
         params = jax.tree.map(lambda a: a[order], params)
-        out = jitted(params, jnp.asarray(order < count))
-        return jax.tree.map(lambda a: a[inverse][:count], out)
+        args = (params, jnp.asarray(order < count))
+        if share:
+            block = E // n_dev
+            local = [
+                roots_of(jax.tree.map(lambda a, d=d: a[d * block : (d + 1) * block], params))
+                for d in range(n_dev)
+            ]
+            args += (jnp.asarray(np.concatenate(local)),)
+        out, ran = jitted(*args)
+        out = jax.tree.map(lambda a: a[inverse][:count], out)
+        if stats:
+            return out, {k: int(np.sum(v)) for k, v in ran._asdict().items()}
+        return out
 
     run.jitted = jitted
     return run
+
+
+def _alike_blocks(params: EpisodeParams, count: int, n_dev: int) -> np.ndarray:
+    """An order of the E episodes for ``n_dev`` devices' contiguous blocks when they share
+    steps: the first ``count`` sorted by class (:func:`roots_of`), expanded horizon and k,
+    so that the episodes that share most run on one device, cut into even runs, one per
+    device, each followed by its share of the padding."""
+    E = params.start.shape[0]
+    real = np.arange(count)
+    roots = roots_of(jax.tree.map(lambda a: np.asarray(a)[:count], params))
+    real = real[np.lexsort((np.asarray(params.k)[:count], np.asarray(params.large_per_size)[:count], roots))]
+    pads = np.arange(count, E)
+    block = E // n_dev
+    out, r, q = [], 0, 0
+    for d in range(n_dev):
+        take = min(len(real) - r, -(-(len(real) - r) // (n_dev - d)), block)
+        out += [real[r : r + take], pads[q : q + block - take]]
+        r, q = r + take, q + block - take
+    return np.concatenate(out)
 
 
 def default_lanes(episodes: int) -> tuple[int, ...]:
