@@ -509,8 +509,9 @@ def test_leaders_are_each_keys_first_index(keys):
 )
 def test_sharing_classes_and_device_blocks(classes, rules, n_dev, real, train, evaluation, robot):
     # roots_of: the first episode of the same inputs but Algorithm 1's (k, largeHorizon);
-    # _alike_blocks: a permutation whose device blocks hold the real episodes (the first
-    # `count`) in even runs, sorted by class and rule, the padding after them.
+    # _alike_blocks: a permutation whose device blocks hold even shares of the real
+    # episodes (the first `count`), each block's in the order of class and rule, the
+    # padding after them; the runs dealt out are the sorted order's consecutive pieces.
     from vhmpc_jax.loop import pool
 
     base = [batched.episode_params(s, robot, None, False, CAP) for s in (train, evaluation)]
@@ -523,15 +524,18 @@ def test_sharing_classes_and_device_blocks(classes, rules, n_dev, real, train, e
     roots = pool.roots_of(params)
     assert roots.tolist() == [classes.index(c) for c in classes]
     count = real.draw(st.integers(1, E))
-    order = pool._alike_blocks(params, count, n_dev)
+    runs = real.draw(st.integers(1, 5))
+    order = pool._alike_blocks(params, count, n_dev, runs)
     assert sorted(order.tolist()) == list(range(E))
     blocks = order.reshape(n_dev, E // n_dev)
     n_real = (blocks < count).sum(axis=1)
     assert n_real.max() - n_real.min() <= 1
+    rank = {int(e): (roots[e], ks[e], e) for e in range(count)}
     for b, m in zip(blocks, n_real, strict=True):
         assert np.all(b[:m] < count) and np.all(b[m:] >= count)
-    key = [(roots[i], ks[i]) for i in order[order < count]]
-    assert key == sorted(key)
+        assert [rank[e] for e in b[:m]] == sorted(rank[e] for e in b[:m])
+    if runs == 1:  # one run each: the devices' blocks are the sorted order cut in n
+        assert [rank[e] for e in order[order < count]] == sorted(rank.values())
 
 
 @settings(max_examples=40, deadline=None)

@@ -4,7 +4,8 @@ Training scenario, fixed plant mode, Algorithm 1 over a tuner-like population: t
 (threshold, expanded horizon) of each episode drawn over the paper's decision space
 (``--seed``), the same individuals for both solvers. For each batch size the JAX
 evaluator (a batch of that many episodes through the pool of lanes of
-:mod:`vhmpc_jax.loop.pool`, over every device; on a CPU one per core) is compiled once
+:mod:`vhmpc_jax.loop.pool`, over every device, on a CPU one per core; the episodes share
+the steps their horizon choices have in common unless ``--no-share``) is compiled once
 (timed: ``compile_s``) and then run ``--repeats`` times (best time kept), and so is the
 lockstep batch (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step
 together) for comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
@@ -111,6 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--no-lockstep", action="store_true", help="measure the pool only")
     ap.add_argument(
+        "--no-share",
+        action="store_true",
+        help="the pool without shared steps (each episode in a lane of its own; "
+        "vhmpc_jax.loop.pool.run_pool's roots)",
+    )
+    ap.add_argument(
         "--solver-option",
         action="append",
         default=[],
@@ -147,14 +154,14 @@ def main(argv: list[str] | None = None) -> int:
         params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
         lanes_used[b] = args.lanes or pool.default_lanes(b)
-        runner = pool.make_pool_runner(robot, st, lanes_used[b])
+        runner = pool.make_pool_runner(robot, st, lanes_used[b], share=not args.no_share)
         t0 = time.perf_counter()
         jax.block_until_ready(runner(params, b))  # compiles, then runs once
         first = time.perf_counter() - t0
         best = float("inf")
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            trace = jax.block_until_ready(runner(params, b))
+            trace, ran = runner(params, b, stats=True)  # (stats: device-to-host, so ready)
             best = min(best, time.perf_counter() - t0)
         compile_s[b] = max(0.0, first - best)
         rates[b] = b / best
@@ -166,10 +173,15 @@ def main(argv: list[str] | None = None) -> int:
             "p95_per_solve": float(np.percentile(its[active], 95)),
             "member_per_episode_mean": float(its.sum(axis=1).mean()),
             "timed_out_or_collided": int((~reached).sum()),
+            # what the pool ran (its busy lanes over its passes) per episode, and as a
+            # fraction of its episodes' own iterations (below 1: steps shared)
+            "pool_lane_passes_per_episode": ran["lane_passes"] / b,
+            "pool_work_fraction": ran["lane_passes"] / max(int(its.sum()), 1),
         }
         print(
             f"JAX pool, batch {b}, lanes {','.join(map(str, lanes_used[b]))}: {rates[b]:.2f} episodes/s "
-            f"(compile {compile_s[b]:.1f} s; iterations per solve {iters[b]['mean_per_solve']:.1f})",
+            f"(compile {compile_s[b]:.1f} s; iterations per solve {iters[b]['mean_per_solve']:.1f}; "
+            f"lanes ran {iters[b]['pool_work_fraction']:.2f} of the episodes' iterations)",
             flush=True,
         )
         if args.no_lockstep:
@@ -214,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     lock_trips = it_b.get("lockstep_batch_max_per_step_mean")
     flops_lockstep = flops.count(ep_fn, single, while_trips=(steps_b, lock_trips)) if lock_trips else None
     peak = flops.cpu_peak_flops()
-    achieved = flops_episode * best_rate
+    # what the machine executed: an episode's arithmetic times the part of its iterations
+    # the pool ran (shared steps run once for every episode that takes them)
+    achieved = flops_episode * it_b["pool_work_fraction"] * best_rate
     result = {
         "episodes_per_s": rates,
         "ipopt_episodes_per_s": ipopt_rate,
@@ -226,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         "flops_per_episode": flops_episode,
         "lockstep_flops_per_episode_executed": flops_lockstep,
         "pool_lanes": lanes_used,
+        "pool_shares_steps": not args.no_share,
         "lockstep_episodes_per_s": lock_rates,
         "lockstep_compile_s": lock_compile,
         "mean_steps_per_episode": mean_steps,

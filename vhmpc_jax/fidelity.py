@@ -206,7 +206,7 @@ def tuner(individuals: int, seed: int) -> dict:
     train = load_scenario(SC / "paper_train.toml")
     thresholds, larges = draw_population(individuals, seed).T
     rules = [robot.with_rule(t, int(h)).horizon_rule for t, h in zip(thresholds, larges, strict=True)]
-    # through the pool of lanes, as the tuner's JAX evaluator runs them
+    # through the pool of lanes, sharing steps, as the tuner's JAX evaluator runs them
     from vhmpc_jax.loop import pool
 
     eps = batched.run_scenarios(
@@ -215,6 +215,7 @@ def tuner(individuals: int, seed: int) -> dict:
         capacity=CAPACITY,
         rules=[(r.k, r.large_per_size) for r in rules],
         lanes=pool.default_lanes(individuals),
+        share=True,
     )
     ip = [
         run_episode(train, robot.with_rule(t, int(h)), ControllerSpec(None)).summary

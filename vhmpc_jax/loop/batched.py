@@ -569,13 +569,15 @@ def run_scenarios(
     rules: list[tuple[float, float]] | None = None,
     mode: str = "fixed",
     lanes: int | None = None,
+    share: bool = False,
 ) -> list:
     """Run (scenario, horizon, cbf) jobs in one batched call; returns reference Episodes.
 
     ``rules`` optionally gives each job its own Algorithm 1 (k, largeHorizon) per unit size;
     ``mode`` is the plant mode (the real-time mode advances by the timing model's τ(N));
     ``lanes``: through that many lanes of :mod:`vhmpc_jax.loop.pool` (the tuner's JAX
-    evaluator) instead of one lockstep batch.
+    evaluator) instead of one lockstep batch; ``share``: that pool shares the steps the
+    jobs' horizon choices have in common (as the tuner's evaluator does).
     """
     capacity = capacity or max(1, max(len(s.obstacles) for s, _, _ in jobs))
     st = static_for(robot, max(s.time_limit for s, _, _ in jobs), mode, solver)
@@ -587,7 +589,7 @@ def run_scenarios(
     else:
         from vhmpc_jax.loop import pool
 
-        trace = pool.make_pool_runner(robot, st, lanes)(jax.tree.map(jnp.asarray, stack(params)))
+        trace = pool.make_pool_runner(robot, st, lanes, share)(jax.tree.map(jnp.asarray, stack(params)))
     return [to_episode(trace, i, s, robot, n, cbf, mode) for i, (s, n, cbf) in enumerate(jobs)]
 
 

@@ -14,6 +14,10 @@ shared with the batched loop), and a lane whose episode has ended loads the next
 one. The work of E episodes over L lanes is then about their total iterations / L, not
 L × (the sum over steps of the slowest member's iterations).
 
+With ``share`` (the tuner's evaluator, the bench), episodes that differ only in
+Algorithm 1's parameters run the steps their horizon choices have in common once: they
+run as groups that fork where their horizons part (:func:`run_pool`, docs/jax.md).
+
 Each episode computes exactly what :func:`~vhmpc_jax.loop.batched.episode` computes for
 it (the same steps, warm starts and iterations; ``tests/test_jax.py`` compares the two);
 the records of steps that did not solve are zero. Forward only: the batched loop's scan
@@ -167,7 +171,8 @@ def run_pool(
     the members that leave form groups of their own (one per horizon), which wait for a
     lane with the carry they leave at. A group is named by its first member; records are
     kept per group, and each episode's are gathered back from the groups it belonged to
-    (:func:`_rebuild`). The result is the unshared pool's (``tests/test_jax.py``).
+    (:func:`_rebuild`). The result is the unshared pool's, up to the rounding by which
+    pools that schedule differently differ (``tests/test_jax.py``, docs/jax.md).
     """
     st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
     if st.solver.differentiable:
@@ -429,9 +434,10 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...
     jitted, n_dev = pooled(robot, st, lanes, share)
 
     def run(params: EpisodeParams, count: int | None = None, stats: bool = False):
-        """The Traces of the first ``count`` episodes (all by default; the others are
-        padding that keeps the shape, and the compilation, and costs no lane time);
-        ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices)."""
+        """The Traces (NumPy arrays) of the first ``count`` episodes (all by default; the
+        others are padding that keeps the shape, and the compilation, and costs no lane
+        time); ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices,
+        "passes_per_device"})."""
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)
@@ -451,33 +457,51 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...
                 for d in range(n_dev)
             ]
             args += (jnp.asarray(np.concatenate(local)),)
-        out, ran = jitted(*args)
+        # to the host first: reordering a sharded result would be a program with
+        # collectives across the devices, and a device that finishes its pool much later
+        # than the others (more than XLA's CPU rendezvous timeout of 40 s) aborts it
+        out, ran = jax.tree.map(np.asarray, jitted(*args))
         out = jax.tree.map(lambda a: a[inverse][:count], out)
         if stats:
-            return out, {k: int(np.sum(v)) for k, v in ran._asdict().items()}
+            return out, {k: int(np.sum(v)) for k, v in ran._asdict().items()} | {
+                "passes_per_device": ran.passes.tolist()
+            }
         return out
 
     run.jitted = jitted
     return run
 
 
-def _alike_blocks(params: EpisodeParams, count: int, n_dev: int) -> np.ndarray:
+# runs per device of the sharing pool's deal (_alike_blocks)
+SHARE_RUNS = 4
+
+
+def _alike_blocks(params: EpisodeParams, count: int, n_dev: int, runs: int = SHARE_RUNS) -> np.ndarray:
     """An order of the E episodes for ``n_dev`` devices' contiguous blocks when they share
     steps: the first ``count`` sorted by class (:func:`roots_of`), expanded horizon and k,
-    so that the episodes that share most run on one device, cut into even runs, one per
-    device, each followed by its share of the padding."""
+    and dealt out in ``runs`` rounds of one run of consecutive episodes per device (the
+    episodes that share most stay together in a run, and every device gets runs from all
+    over the decision space, so the devices' work is alike); each device an even share
+    of them, its block followed by its share of the padding."""
     E = params.start.shape[0]
-    real = np.arange(count)
     roots = roots_of(jax.tree.map(lambda a: np.asarray(a)[:count], params))
-    real = real[np.lexsort((np.asarray(params.k)[:count], np.asarray(params.large_per_size)[:count], roots))]
-    pads = np.arange(count, E)
+    k, big = (np.asarray(a)[:count] for a in (params.k, params.large_per_size))
+    real = list(np.lexsort((k, big, roots)))
+    quota = [count * (d + 1) // n_dev - count * d // n_dev for d in range(n_dev)]
+    mine: list[list[int]] = [[] for _ in range(n_dev)]
+    at = 0
+    for r in range(runs):
+        for d in range(n_dev):
+            size = quota[d] * (r + 1) // runs - quota[d] * r // runs
+            mine[d] += real[at : at + size]
+            at += size
+    pads = list(range(count, E))
     block = E // n_dev
-    out, r, q = [], 0, 0
+    out: list[int] = []
     for d in range(n_dev):
-        take = min(len(real) - r, -(-(len(real) - r) // (n_dev - d)), block)
-        out += [real[r : r + take], pads[q : q + block - take]]
-        r, q = r + take, q + block - take
-    return np.concatenate(out)
+        out += mine[d] + pads[: block - len(mine[d])]
+        pads = pads[block - len(mine[d]) :]
+    return np.asarray(out)
 
 
 def default_lanes(episodes: int) -> tuple[int, ...]:

@@ -93,8 +93,9 @@ class Evaluator:
 
 class JaxEvaluator(Evaluator):
     """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call, run
-    through a pool of lanes without lockstep (:mod:`vhmpc_jax.loop.pool`); the padding up
-    to ``batch`` keeps one compilation and costs no lane time."""
+    through a pool of lanes without lockstep that shares the steps the individuals have in
+    common (:mod:`vhmpc_jax.loop.pool`); the padding up to ``batch`` keeps one
+    compilation and costs no lane time."""
 
     def __init__(self, cfg: TuneConfig, batch: int):
         import jax
@@ -108,7 +109,8 @@ class JaxEvaluator(Evaluator):
         self.static = batched.static_for(robot, max(s.time_limit for s in cfg.scenarios), "fixed")
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
         episodes = batch * len(cfg.scenarios)
-        self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes))
+        # the individuals of a generation share the steps their horizons have in common
+        self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes), share=True)
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
         X = np.asarray(X, float)
