@@ -10,7 +10,10 @@ population (:func:`vhmpc_jax.bench.draw_population`, the first ``B`` of the larg
 as ``python -m vhmpc_jax.bench`` does) through the JAX pool, keys every solve by its
 horizon prefix and prints, per batch, the solves and interior-point iterations the pool
 ran against those of the distinct prefixes: the most an evaluator that shares steps
-could save over the pool (before any loss in lane efficiency). A diagnostic, not a test.
+could save over the pool (before any loss in lane efficiency). The sharing pool
+(``make_pool_runner(..., share=True)``, what the bench measures) runs each distinct solve
+once; the bench reports its lane passes against the episodes' own iterations. A
+diagnostic, not a test.
 """
 
 from __future__ import annotations
