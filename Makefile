@@ -24,7 +24,7 @@ demo: $(STAMP)
 tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
-## The default test suite (slow tests excluded; about 14 min on 2 cores).
+## The default test suite (slow tests excluded; 14 to 19 min on 2 cores).
 test: $(STAMP)
 	$(PY) -m pytest
 
