@@ -1,6 +1,6 @@
 """Where one pass of the pool of lanes spends its time (docs/jax.md).
 
-    python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown]
+    python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
 (threshold, expanded horizon) drawn with seed 0), one device: ``--lanes`` lanes start
@@ -10,7 +10,9 @@ runs ``--passes`` times; the best of three such runs is reported per pass. With
 ``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop
 (XLA while loop: the stage-wise scans, the inertia correction's recursions) or top-level
 code each kernel belongs to, and the share of the kernels that evaluate sin or cos is
-printed (docs/jax.md: XLA recomputed them inside fused stage Hessians). Run it under
+printed (docs/jax.md: XLA recomputed them inside fused stage Hessians). With ``--parts``,
+the interior-point iteration alone is timed too (the rest of a pass is the ends of
+control steps). Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.
 """
@@ -94,6 +96,29 @@ def trig_kernels(hlo: str) -> set[str]:
     return out
 
 
+def per_pass(fn, p, lanes0, passes: int):
+    """(Seconds per call of ``fn(p, lanes) -> (lanes, ...)``, ``passes`` calls in a row from
+    ``lanes0``, the best of three runs (after one call that compiles); the lanes after the
+    last run)."""
+    jax.block_until_ready(fn(p, lanes0))
+    best = float("inf")
+    for _ in range(3):
+        lanes = lanes0
+        t0 = time.perf_counter()
+        for _ in range(passes):
+            lanes = fn(p, lanes)[0]
+        jax.block_until_ready(lanes)
+        best = min(best, (time.perf_counter() - t0) / passes)
+    return best, lanes
+
+
+def iterations_only(robot, st):
+    """A pass without the ends of steps: the interior-point iteration in every lane (a
+    lane whose solve has ended iterates on, at the same cost)."""
+
+    return jax.jit(jax.vmap(lambda p, lane: pool._advance(robot, st, p, lane), axis_name=batched.BATCH_AXIS))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.profile_pool", description=__doc__.splitlines()[0]
@@ -101,6 +126,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lanes", default="8,16", help="comma-separated lane counts")
     ap.add_argument("--passes", type=int, default=600, help="passes per timed run (from the episodes' start)")
     ap.add_argument("--breakdown", action="store_true", help="also sum a profiler trace by loop")
+    ap.add_argument(
+        "--parts",
+        action="store_true",
+        help="also time the interior-point iteration without the ends of steps",
+    )
     args = ap.parse_args(argv)
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
@@ -109,19 +139,17 @@ def main(argv: list[str] | None = None) -> int:
     for L in (int(t) for t in args.lanes.split(",")):
         p = lanes_of(robot, train, L)
         lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))
-        passes = jax.jit(
-            jax.vmap(lambda p, lane: pool._pass(robot, st, p, lane), axis_name=batched.BATCH_AXIS)
-        )
-        jax.block_until_ready(passes(p, lanes0))
-        best = float("inf")
-        for _ in range(3):
-            lanes = lanes0
-            t0 = time.perf_counter()
-            for _ in range(args.passes):
-                lanes = passes(p, lanes)[0]
-            jax.block_until_ready(lanes)
-            best = min(best, (time.perf_counter() - t0) / args.passes)
+        passes = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
+        best, lanes = per_pass(passes, p, lanes0, args.passes)
         print(f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane", flush=True)
+        if args.parts:
+            alone = per_pass(iterations_only(robot, st), p, lanes0, args.passes)[0]
+            print(
+                f"  the interior-point iteration alone: {alone * 1e3:.3f} ms per pass; the ends of "
+                f"steps (solution, Algorithm 1, warm start, first iterate): {(best - alone) * 1e3:.3f} ms "
+                f"({(best - alone) / best:.0%})",
+                flush=True,
+            )
         if args.breakdown:
             hlo = passes.lower(p, lanes).compile().as_text()
             rows, trig = breakdown(passes, (p, lanes), hlo)

@@ -82,16 +82,23 @@ def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep, c: Carry | None
     return Lane(c, q, it, jnp.asarray(0), jnp.asarray(True), jnp.asarray(ep, jnp.int32))
 
 
-def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
-    """One interior-point iteration in a lane, and the end of its step (or episode) if the
-    solve has ended: (lane, the step's record and its row or −1 where no step ended, whether
-    the episode ended, its final carry (meaningful only there))."""
+def _advance(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
+    """One interior-point iteration in a lane: (the lane with its new iterate and count,
+    whether its solve has ended)."""
+    loop = Loop(robot, st, p)
+    it = jaxmpc._iteration(_problem(loop, lane.c, lane.q), lane.it)[0]
+    count = lane.count + 1
+    return lane._replace(it=it, count=count), it.done | (count >= st.solver.iters)
+
+
+def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved):
+    """The end of a lane's control step where its solve has ended (``solved``) or the step
+    does not solve, and of its episode if that was the last step: (lane, the step's record
+    and its row or −1 where no step ended, whether the episode ended, its final carry
+    (meaningful only there))."""
     loop = Loop(robot, st, p)
     pb = _problem(loop, lane.c, lane.q)
-    it = jaxmpc._iteration(pb, lane.it)[0]
-    count = lane.count + 1
-    solved = it.done | (count >= st.solver.iters)
-    sol = jaxmpc._solution(pb, it.u, it.z, count)
+    sol = jaxmpc._solution(pb, lane.it.u, lane.it.z, lane.count)
     moves = ~lane.q.solve_now | solved  # this control step ends in this pass
     c_a, rec = loop.finish(lane.c, lane.q, sol)
     q_b = loop.prepare(c_a)
@@ -109,13 +116,35 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     nxt = Lane(
         pick(c_a, lane.c),
         pick(q_b, lane.q),
-        pick(it_b, it),
-        jnp.where(moves, 0, count),
+        pick(it_b, lane.it),
+        jnp.where(moves, 0, lane.count),
         lane.busy & ~over,
         lane.ep,
     )
     row = jnp.where(lane.busy & lane.q.solve_now & solved, lane.c.steps, -1)
     return nxt, rec, row, over, final
+
+
+def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
+    """One pass of the pool's L lanes (``p`` and ``lane`` with a leading axis L): an
+    interior-point iteration in every lane, then the end of the control step (or episode)
+    in the busy lanes whose solve has ended or whose step does not solve: (lanes, the
+    steps' records (L, ...) and their rows or −1 where no step ended, whether each episode
+    ended, its final carry (meaningful only there)). The ends of steps (the solution's
+    rollout, Algorithm 1, the warm start, the next solve's first iterate) run under a
+    branch, skipped in the passes where no busy lane's step ends: most passes of a narrow
+    pool (docs/jax.md)."""
+    lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
+    ends = jax.vmap(lambda p, ln, s: _end_step(robot, st, p, ln, s))
+    shapes = jax.eval_shape(ends, p, lane, solved)
+
+    def none(lane):
+        L = lane.busy.shape[0]
+        rec, final = (jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), t) for t in (shapes[1], shapes[4]))
+        return lane, rec, jnp.full(L, -1, jnp.int32), jnp.zeros(L, bool), final
+
+    some = lane.busy & (~lane.q.solve_now | solved)
+    return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
 
 
 def widths(
@@ -186,7 +215,7 @@ def run_pool(
     ids = jnp.arange(E, dtype=jnp.int32)
     take = lambda idx: jax.tree.map(lambda a: a[idx], params)  # noqa: E731
     start = jax.vmap(lambda p, e, c: _start(robot, st, p, e, c))
-    passes = jax.vmap(lambda p, lane: _pass(robot, st, p, lane), axis_name=BATCH_AXIS)
+    passes = lambda p, lane: _pass(robot, st, p, lane)  # noqa: E731
     inits = jax.vmap(lambda p: Loop(robot, st, p).init())
     first = take(jnp.arange(1))
     _, rec0, _, _, carry0 = jax.eval_shape(lambda p: passes(p, start(p, jnp.arange(1), None)), first)
