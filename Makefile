@@ -24,9 +24,10 @@ demo: $(STAMP)
 tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
-## The default test suite (slow tests excluded; 14 to 19 min on 2 cores).
+## The default test suite (slow tests excluded), one worker per core up to 4 (pytest-xdist):
+## about 10 min on 2 cores. A plain `pytest` runs it in one process.
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --maxprocesses 4
 
 ## Only the slow tests (real-time closed loops, a wall-clock deploy, the policy kill-and-resume; about 8 minutes).
 test-slow: $(STAMP)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from vhmpc_jax import problem
 from vhmpc_jax.horizon import algorithm1, carry_over, warm_start
-from vhmpc_jax.loop import batched
+from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.metrics import hausdorff
 from vhmpc_jax.obstacles import pack
@@ -279,9 +279,12 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     )
     fixed = jaxmpc.Options(mu_strategy="fixed")
     mono, mono_long = jaxmpc.Options(mu_strategy="monotone"), jaxmpc.Options(mu_strategy="monotone", iters=60)
-    for scenario, n, cbf in ((train, 6, False), (evaluation, 12, True)):
+    configs = ((train, 6, False), (evaluation, 12, True))
+    cases = [(sc, n, cbf, _ipopt_problems(sc, robot, n, cbf, every=20)) for sc, n, cbf in configs]
+    size = max(len(c[3]) for c in cases)  # one batch size (the last problem repeated): one compilation
+    for scenario, n, cbf, probs in cases:
         w = batched.weights(robot, robot.cbf_gamma if cbf else 1.0)
-        probs = _ipopt_problems(scenario, robot, n, cbf, every=20)
+        probs = probs + probs[-1:] * (size - len(probs))
         x0 = jnp.asarray(np.array([p[0] for p in probs]))
         U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
         args = (w, _obs(scenario), x0, jnp.asarray(scenario.goal), jnp.int32(n), U0, jnp.zeros((N_MAX, CAP)))
@@ -316,14 +319,14 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     a = solve_batch(x0, U0, zeros, zb_zeros, False)
     assert np.all(np.asarray(a.feasible)) and float(jnp.max(a.lam_box)) > 1.0  # some bound is active
     # stationarity with them: ∇f − Jᵀλ = λ_lo − λ_hi on the controls in use
+    def lagrangian_grad(x, U, lam):
+        pb = jaxmpc._Problem(w, obs, x, goal, n, jaxmpc.Options(), N_MAX)
+        return jax.grad(lambda u: pb.f(u) - jnp.dot(lam.reshape(-1), pb.g(u)[: pb.d_rows]))(U.reshape(-1))
+
+    grads = np.asarray(jax.jit(jax.vmap(lagrangian_grad))(x0, a.U, a.lam))
     for i in range(len(probs)):
-        pb = jaxmpc._Problem(w, obs, x0[i], goal, n, jaxmpc.Options(), N_MAX)
-        lam = a.lam[i].reshape(-1)
-        grad = jax.grad(lambda u, pb=pb, lam=lam: pb.f(u) - jnp.dot(lam, pb.g(u)[: pb.d_rows]))(
-            a.U[i].reshape(-1)
-        )
         box = np.asarray(a.lam_box[i])
-        resid = np.asarray(grad).reshape(N_MAX, 2) - (box[:, :2] - box[:, 2:])
+        resid = grads[i].reshape(N_MAX, 2) - (box[:, :2] - box[:, 2:])
         assert np.abs(resid[:n]).max() <= 1e-6 * (1.0 + np.abs(box).max()), resid[:n]
     warm = solve_batch(x0, a.U, a.lam, a.lam_box, True)
     restarted = solve_batch(x0, a.U, a.lam, zb_zeros, True)
@@ -334,13 +337,14 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     # full speed into the training box from just outside it: the start is infeasible
     box = next(o for o in train.obstacles if o.kind == "box")
     cx, cy, hx, _ = box.params
-    x_in = jnp.asarray([[cx - hx - robot.robot_radius - 0.05, cy, 0.0]])
-    U_in = jnp.tile(jnp.asarray([robot.v_max, 0.0]), (1, N_MAX, 1))
+    # (as many copies as there are problems above: the same compilation)
+    x_in = jnp.tile(jnp.asarray([cx - hx - robot.robot_radius - 0.05, cy, 0.0]), (len(probs), 1))
+    U_in = jnp.tile(jnp.asarray([robot.v_max, 0.0]), (len(probs), N_MAX, 1))
     pb = jaxmpc._Problem(w, obs, x_in[0], goal, n, jaxmpc.Options(), N_MAX)
     assert float(jnp.min(pb.g(U_in[0].reshape(-1))[: pb.d_rows])) < -jaxmpc.FEASIBLE_TOL
-    big = jnp.full((1, N_MAX, 4), 1e3)
-    got = solve_batch(x_in, U_in, zeros[:1], big, True)
-    want = solve_batch(x_in, U_in, zeros[:1], zb_zeros[:1], True)
+    big = jnp.full((len(probs), N_MAX, 4), 1e3)
+    got = solve_batch(x_in, U_in, zeros, big, True)
+    want = solve_batch(x_in, U_in, zeros, zb_zeros, True)
     assert all(np.array_equal(np.asarray(g), np.asarray(h)) for g, h in zip(got, want, strict=True))
 
 
@@ -409,7 +413,6 @@ def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, tra
 @pytest.fixture(scope="module")
 def pool_runner(robot):
     """The pool of the pool tests (widths 4, 2; one compilation per number of episodes)."""
-    from vhmpc_jax.loop import pool
 
     return pool.make_pool_runner(robot, _loop_static(robot), (4, 2))
 
@@ -465,7 +468,6 @@ def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runn
     # it (the tolerances of _assert_same_episodes) and run fewer lane-iterations: the
     # two repeated episodes cost nothing, so at most 0.8 of the unshared pool's (0.65
     # measured).
-    from vhmpc_jax.loop import pool
 
     rules = [(1.0, 8), (1.0, 8), (1.3, 8), (2.0, 14), (1.0, 8)]
     eps = []
@@ -488,14 +490,17 @@ def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runn
     assert ran["lane_passes"] >= int(np.asarray(ref.iterations).sum())
 
 
+_LEADERS = jax.jit(pool._leaders)
+
+
 @settings(max_examples=200, deadline=None)
-@given(keys=st.lists(st.integers(-2, 6), min_size=1, max_size=30))
+@given(keys=st.lists(st.integers(-2, 6), min_size=1, max_size=32))
 def test_leaders_are_each_keys_first_index(keys):
     # The sharing pool names a group by its first member: for each entry, the first
     # index holding the same key; negative keys stand for themselves.
-    from vhmpc_jax.loop import pool
-
-    got = np.asarray(pool._leaders(jnp.asarray(keys, jnp.int32)))
+    # (Padded with -1 to one length, so that one compilation serves every draw: a padded
+    # entry stands for itself and cannot be a real entry's leader.)
+    got = np.asarray(_LEADERS(jnp.asarray(keys + [-1] * (32 - len(keys)), jnp.int32)))[: len(keys)]
     want = [i if k < 0 else keys.index(k) for i, k in enumerate(keys)]
     assert got.tolist() == want
 
@@ -512,7 +517,6 @@ def test_sharing_classes_and_device_blocks(classes, rules, n_dev, real, train, e
     # _alike_blocks: a permutation whose device blocks hold even shares of the real
     # episodes (the first `count`), each block's in the order of class and rule, the
     # padding after them; the runs dealt out are the sorted order's consecutive pieces.
-    from vhmpc_jax.loop import pool
 
     base = [batched.episode_params(s, robot, None, False, CAP) for s in (train, evaluation)]
     base.append(base[0]._replace(gamma=np.asarray(0.5)))  # another class: the CBF's γ differs
@@ -556,7 +560,6 @@ def test_first_definite_shift_is_the_grids_first_in_two_rounds(counts, group):
 
 
 def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
-    from vhmpc_jax.loop import pool
 
     assert pool.widths(16) == (16, 2)
     assert pool.widths(4096) == (4096, 512)  # two levels: two compilations of the pass
