@@ -73,3 +73,15 @@ def test_sharing_counts_each_horizon_prefix_once(n, fork, copies, seed):
     r = shared_work(np.concatenate([h, other]), np.concatenate([its, other_its]), np.concatenate([act, act]))
     assert r["distinct_solves"] == n + (n - fork)
     assert r["distinct_iterations"] == its.sum() + other_its[0, fork:n].sum()
+
+
+def test_the_fidelity_command_refuses_a_bad_solver_option_before_it_runs(tmp_path, capsys):
+    # the same parser as the bench's: a bad item is a usage error naming it, and nothing
+    # is written
+    from vhmpc_jax import fidelity
+
+    with pytest.raises(SystemExit) as e:
+        fidelity.main(["--out", str(tmp_path / "f"), "--solver-option", "tol=small"])
+    assert e.value.code == 2
+    assert "'tol=small'" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()

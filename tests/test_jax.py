@@ -269,16 +269,21 @@ def test_open_loop_solutions_agree_with_ipopt(train, evaluation, robot):
 def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_iterations(
     train, evaluation, robot
 ):
-    # IPOPT's monotone μ rule ends each solve when its scaled KKT error is ≤ 1e-8; the
-    # fixed schedule (μ halved 30 times) reaches the same solutions (tolerance: 1e-6 on the
-    # first control, 1e-8 relative on the cost, both far below the 0.02 / 0.5 %),
-    # in fewer iterations on problems along IPOPT's loops. A converged member is frozen:
-    # a larger iteration budget gives it bit for bit the same solution.
+    # IPOPT's monotone μ rule ending each solve when its scaled KKT error is ≤ 1e-8 (IPOPT's
+    # tol): the fixed schedule (μ halved 30 times) reaches the same solutions (tolerance:
+    # 1e-6 on the first control, 1e-8 relative on the cost, both far below the issue's
+    # 0.02 / 0.5 %), in fewer iterations on problems along IPOPT's loops. A converged
+    # member is frozen: a larger iteration budget gives it bit for bit the same solution.
+    # The default end, E_0 ≤ 1e-6 (IPOPT's acceptable_tol), stops no later, within 1e-4 of
+    # the first control and 1e-6 of the cost (relative): what the last decade of E_0 moves.
     solve_batch = jax.jit(
         jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
     )
     fixed = jaxmpc.Options(mu_strategy="fixed")
-    mono, mono_long = jaxmpc.Options(mu_strategy="monotone"), jaxmpc.Options(mu_strategy="monotone", iters=60)
+    mono = jaxmpc.Options(mu_strategy="monotone", tol=1e-8)
+    mono_long = jaxmpc.Options(mu_strategy="monotone", tol=1e-8, iters=60)
+    default = jaxmpc.Options()
+    assert default.mu_strategy == "monotone" and default.tol == 1e-6
     configs = ((train, 6, False), (evaluation, 12, True))
     cases = [(sc, n, cbf, _ipopt_problems(sc, robot, n, cbf, every=20)) for sc, n, cbf in configs]
     size = max(len(c[3]) for c in cases)  # one batch size (the last problem repeated): one compilation
@@ -288,7 +293,7 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
         x0 = jnp.asarray(np.array([p[0] for p in probs]))
         U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
         args = (w, _obs(scenario), x0, jnp.asarray(scenario.goal), jnp.int32(n), U0, jnp.zeros((N_MAX, CAP)))
-        a, b, c = (solve_batch(*args, opt) for opt in (fixed, mono, mono_long))
+        a, b, c, d = (solve_batch(*args, opt) for opt in (fixed, mono, mono_long, default))
         assert np.all(np.asarray(a.iterations) == 30)
         assert np.all(np.asarray(b.feasible)) and np.all(np.asarray(a.feasible))
         assert np.abs(np.asarray(b.U[:, 0] - a.U[:, 0])).max() <= 1e-6
@@ -297,6 +302,9 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
         assert its.mean() < 15 and its.max() < 30, its
         assert np.array_equal(np.asarray(c.U), np.asarray(b.U))
         assert np.array_equal(its, np.asarray(c.iterations))
+        assert np.all(np.asarray(d.feasible)) and np.all(np.asarray(d.iterations) <= its)
+        assert np.abs(np.asarray(d.U[:, 0] - a.U[:, 0])).max() <= 1e-4
+        assert np.abs(np.asarray(d.cost / a.cost - 1)).max() <= 1e-6
 
 
 def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(train, robot):
@@ -503,6 +511,17 @@ def test_leaders_are_each_keys_first_index(keys):
     got = np.asarray(_LEADERS(jnp.asarray(keys + [-1] * (32 - len(keys)), jnp.int32)))[: len(keys)]
     want = [i if k < 0 else keys.index(k) for i, k in enumerate(keys)]
     assert got.tolist() == want
+
+
+def test_sharing_deal_has_four_runs_per_device_then_runs_of_about_64_episodes():
+    # pool.share_runs: at least SHARE_RUNS rounds; a device with more than 4 × 64 episodes
+    # gets one run per 64 (rounded down), so its runs stay about that long
+    assert [pool.share_runs(c, 2) for c in (1, 50, 500, 512, 639, 640, 2000)] == [4, 4, 4, 4, 4, 5, 15]
+    for count in range(1, 5000, 37):
+        for n_dev in (1, 2, 4):
+            runs = pool.share_runs(count, n_dev)
+            assert runs >= 4 and (runs == 4 or count / (n_dev * runs) >= 64)
+            assert runs <= max(4, count // (n_dev * 64))
 
 
 @settings(max_examples=100, deadline=None)

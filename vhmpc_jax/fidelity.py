@@ -14,7 +14,9 @@ Writes ``DIR/fidelity.json`` with three measurements (fixed plant mode throughou
   of :mod:`vhmpc_jax.loop.pool`, as the tuner's JAX evaluator); Spearman rank correlation
   per objective, and the individuals whose loops disagree on reaching the goal.
 
-Each block carries the issue's targets and whether they are met.
+Each block carries the issue's targets and whether they are met. ``--solver-option KEY=VALUE``
+(repeatable, as in :mod:`vhmpc_jax.bench`) changes a :class:`jaxmpc.Options` field of every
+JAX solve, e.g. ``tol=1e-8`` for IPOPT's own tolerance; ``solver_options`` records them.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vhmpc_jax.bench import draw_population
+from vhmpc_jax.bench import draw_population, solver_options
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.horizon import warm_start
 from vhmpc_jax.io.machine import describe
@@ -90,10 +92,10 @@ def open_loop_problems(every: int, quick: bool):
     return robot, out
 
 
-def open_loop(every: int, quick: bool) -> dict:
+def open_loop(every: int, quick: bool, overrides: dict | None = None) -> dict:
     robot, probs = open_loop_problems(every, quick)
     N = robot.horizon_max
-    opt = jaxmpc.Options(n_max=N)
+    opt = jaxmpc.Options(n_max=N, **(overrides or {}))
 
     def pad(a, length, fill_last):
         """Pad rows to ``length``, with copies of the last row or with zeros."""
@@ -156,7 +158,7 @@ def open_loop(every: int, quick: bool) -> dict:
     return result
 
 
-def closed_loop(quick: bool) -> dict:
+def closed_loop(quick: bool, overrides: dict | None = None) -> dict:
     configs = PAPER_CONFIGS[:2] if quick else PAPER_CONFIGS
     rows = {}
     for robot_name in sorted({c[1] for c in configs}):
@@ -167,6 +169,7 @@ def closed_loop(quick: bool) -> dict:
             robot,
             [(sc, n, cbf) for sc, (_, _, n, cbf) in zip(scenarios, group, strict=True)],
             capacity=CAPACITY,
+            solver=jaxmpc.Options(n_max=robot.horizon_max, **(overrides or {})),
         )
         for sc, (name, _, n, cbf), ej in zip(scenarios, group, eps, strict=True):
             ei = run_episode(sc, robot, ControllerSpec(n, cbf=cbf))
@@ -201,7 +204,7 @@ def closed_loop(quick: bool) -> dict:
     return {"configs": rows, "all_meet_targets": all(r["meets_targets"] for r in rows.values())}
 
 
-def tuner(individuals: int, seed: int) -> dict:
+def tuner(individuals: int, seed: int, overrides: dict | None = None) -> dict:
     robot = load_robot(RB / "paper_sim.toml")
     train = load_scenario(SC / "paper_train.toml")
     thresholds, larges = draw_population(individuals, seed).T
@@ -213,6 +216,7 @@ def tuner(individuals: int, seed: int) -> dict:
         robot,
         [(train, None, False)] * individuals,
         capacity=CAPACITY,
+        solver=jaxmpc.Options(n_max=robot.horizon_max, **(overrides or {})),
         rules=[(r.k, r.large_per_size) for r in rules],
         lanes=pool.default_lanes(individuals),
         share=True,
@@ -257,14 +261,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--individuals", type=int, default=50, help="tuner-agreement individuals")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="a small subset (for tests)")
+    ap.add_argument(
+        "--solver-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a jaxmpc.Options field for every JAX solve (repeatable), e.g. tol=1e-8",
+    )
     args = ap.parse_args(argv)
+    try:
+        overrides = solver_options(args.solver_option)
+    except ValueError as e:
+        ap.error(str(e))
     t0 = time.time()
-    result = {"machine": describe(), "devices": [str(d) for d in jax.devices()]}
+    result = {
+        "machine": describe(),
+        "devices": [str(d) for d in jax.devices()],
+        "solver_options": jaxmpc.Options(**overrides)._asdict(),
+    }
     print("open loop ...", flush=True)
-    result["open_loop"] = open_loop(args.every, args.quick)
+    result["open_loop"] = open_loop(args.every, args.quick, overrides)
     print(json.dumps(result["open_loop"], indent=1), flush=True)
     print("closed loop ...", flush=True)
-    result["closed_loop"] = closed_loop(args.quick)
+    result["closed_loop"] = closed_loop(args.quick, overrides)
     for label, row in result["closed_loop"]["configs"].items():
         print(
             f"  {label:34s} H {row['hausdorff_m'] * 100:6.2f} cm  "
@@ -272,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     print("tuner agreement ...", flush=True)
-    result["tuner"] = tuner(4 if args.quick else args.individuals, args.seed)
+    result["tuner"] = tuner(4 if args.quick else args.individuals, args.seed, overrides)
     print(json.dumps(result["tuner"], indent=1))
     result["wall_s"] = time.time() - t0
     path = write_json(result, Path(args.out) / "fidelity.json")

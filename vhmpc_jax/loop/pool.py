@@ -501,17 +501,26 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...
     return run
 
 
-# runs per device of the sharing pool's deal (_alike_blocks)
+# runs per device of the sharing pool's deal (_alike_blocks): at least SHARE_RUNS, and
+# runs of about SHARE_RUN_EPISODES episodes where a device has more (docs/jax.md)
 SHARE_RUNS = 4
+SHARE_RUN_EPISODES = 64
 
 
-def _alike_blocks(params: EpisodeParams, count: int, n_dev: int, runs: int = SHARE_RUNS) -> np.ndarray:
+def share_runs(count: int, n_dev: int) -> int:
+    """Runs per device in the sharing pool's deal of ``count`` episodes over ``n_dev``."""
+    return max(SHARE_RUNS, count // (n_dev * SHARE_RUN_EPISODES))
+
+
+def _alike_blocks(params: EpisodeParams, count: int, n_dev: int, runs: int | None = None) -> np.ndarray:
     """An order of the E episodes for ``n_dev`` devices' contiguous blocks when they share
     steps: the first ``count`` sorted by class (:func:`roots_of`), expanded horizon and k,
-    and dealt out in ``runs`` rounds of one run of consecutive episodes per device (the
-    episodes that share most stay together in a run, and every device gets runs from all
-    over the decision space, so the devices' work is alike); each device an even share
-    of them, its block followed by its share of the padding."""
+    and dealt out in ``runs`` rounds (default :func:`share_runs`) of one run of
+    consecutive episodes per device (the episodes that share most stay together in a
+    run, and every device gets runs from all over the decision space, so the devices'
+    work is alike); each device an even share of them, its block followed by its share
+    of the padding."""
+    runs = share_runs(count, n_dev) if runs is None else runs
     E = params.start.shape[0]
     roots = roots_of(jax.tree.map(lambda a: np.asarray(a)[:count], params))
     k, big = (np.asarray(a)[:count] for a in (params.k, params.large_per_size))

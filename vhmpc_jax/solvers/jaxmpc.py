@@ -463,7 +463,11 @@ class Options(NamedTuple):
     kappa_eps: float = 10.0
     kappa_mu: float = 0.2
     theta_mu: float = 1.5
-    tol: float = 1e-8
+    # E_0 at which a solve ends: IPOPT's acceptable_tol (1e-6), not its tol (1e-8, which the
+    # reference's IPOPT solves use). Along the bench's closed loops the last decade costs
+    # about one iteration in seven (12 % of them) and moves no fidelity figure past its
+    # target by a margin: docs/jax.md, "The solver". tol=1e-8 gives IPOPT's own end.
+    tol: float = 1e-6
     reg: float = 1e-6
     reg_indefinite: float = 10.0
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.02)
