@@ -326,6 +326,7 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     zeros, zb_zeros = jnp.zeros((len(probs), N_MAX, CAP)), jnp.zeros((len(probs), N_MAX, 4))
     a = solve_batch(x0, U0, zeros, zb_zeros, False)
     assert np.all(np.asarray(a.feasible)) and float(jnp.max(a.lam_box)) > 1.0  # some bound is active
+
     # stationarity with them: ∇f − Jᵀλ = λ_lo − λ_hi on the controls in use
     def lagrangian_grad(x, U, lam):
         pb = jaxmpc._Problem(w, obs, x, goal, n, jaxmpc.Options(), N_MAX)
