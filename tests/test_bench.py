@@ -85,3 +85,13 @@ def test_the_fidelity_command_refuses_a_bad_solver_option_before_it_runs(tmp_pat
     assert e.value.code == 2
     assert "'tol=small'" in capsys.readouterr().err
     assert not (tmp_path / "f").exists()
+
+
+def test_the_bench_refuses_a_non_positive_share_runs_before_it_runs(tmp_path, capsys):
+    from vhmpc_jax import bench
+
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--out", str(tmp_path / "b"), "--share-runs", "0"])
+    assert e.value.code == 2
+    assert "--share-runs 0" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()

@@ -516,13 +516,16 @@ def test_leaders_are_each_keys_first_index(keys):
 
 def test_sharing_deal_has_four_runs_per_device_then_runs_of_about_64_episodes():
     # pool.share_runs: at least SHARE_RUNS rounds; a device with more than 4 × 64 episodes
-    # gets one run per 64 (rounded down), so its runs stay about that long
+    # gets one run per 64 (rounded down), so its runs are 64 to 128 episodes long
     assert [pool.share_runs(c, 2) for c in (1, 50, 500, 512, 639, 640, 2000)] == [4, 4, 4, 4, 4, 5, 15]
     for count in range(1, 5000, 37):
         for n_dev in (1, 2, 4):
-            runs = pool.share_runs(count, n_dev)
-            assert runs >= 4 and (runs == 4 or count / (n_dev * runs) >= 64)
-            assert runs <= max(4, count // (n_dev * 64))
+            runs, per_device = pool.share_runs(count, n_dev), count / n_dev
+            assert runs >= 4
+            if per_device >= 5 * 64:
+                assert 64 <= per_device / runs < 128, (count, n_dev, runs)
+            else:
+                assert runs == 4 or per_device / runs >= 64, (count, n_dev, runs)
 
 
 @settings(max_examples=100, deadline=None)

@@ -118,6 +118,14 @@ def main(argv: list[str] | None = None) -> int:
         "vhmpc_jax.loop.pool.run_pool's roots)",
     )
     ap.add_argument(
+        "--share-runs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the sharing pool's runs per device in its deal of the episodes (default: "
+        "vhmpc_jax.loop.pool.share_runs)",
+    )
+    ap.add_argument(
         "--solver-option",
         action="append",
         default=[],
@@ -125,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         help="a jaxmpc.Options field for the JAX runs (repeatable), e.g. warm_box_duals=false",
     )
     args = ap.parse_args(argv)
+    if args.share_runs is not None and args.share_runs < 1:
+        ap.error(f"--share-runs {args.share_runs}: expected a positive number of runs")
     try:
         overrides = solver_options(args.solver_option)
     except ValueError as e:
@@ -154,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
         lanes_used[b] = args.lanes or pool.default_lanes(b)
-        runner = pool.make_pool_runner(robot, st, lanes_used[b], share=not args.no_share)
+        runner = pool.make_pool_runner(
+            robot, st, lanes_used[b], share=not args.no_share, share_runs=args.share_runs
+        )
         t0 = time.perf_counter()
         jax.block_until_ready(runner(params, b))  # compiles, then runs once
         first = time.perf_counter() - t0
@@ -173,10 +185,22 @@ def main(argv: list[str] | None = None) -> int:
             "p95_per_solve": float(np.percentile(its[active], 95)),
             "member_per_episode_mean": float(its.sum(axis=1).mean()),
             "timed_out_or_collided": int((~reached).sum()),
+            # where the iterations go: the share run by the episodes without the goal, and
+            # by solves that ended at the iteration budget
+            "iteration_share_without_goal": float(its[~reached].sum() / max(int(its.sum()), 1)),
+            "iteration_share_at_budget": float(its[its >= st.solver.iters].sum() / max(int(its.sum()), 1)),
             # what the pool ran (its busy lanes over its passes) per episode, and as a
             # fraction of its episodes' own iterations (below 1: steps shared)
             "pool_lane_passes_per_episode": ran["lane_passes"] / b,
             "pool_work_fraction": ran["lane_passes"] / max(int(its.sum()), 1),
+            # passes each device's pool ran (the slowest device sets the wall time), and
+            # its lanes' busy share over them at the widest width
+            "pool_passes_per_device": ran["passes_per_device"],
+            "pool_busy_share_at_widest": ran["lane_passes"]
+            / max(sum(ran["passes_per_device"]) * (lanes_used[b][0] // n_dev), 1),
+            "share_runs_per_device": None
+            if args.no_share
+            else (args.share_runs or pool.share_runs(b, n_dev)),
         }
         print(
             f"JAX pool, batch {b}, lanes {','.join(map(str, lanes_used[b]))}: {rates[b]:.2f} episodes/s "

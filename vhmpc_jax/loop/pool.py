@@ -454,12 +454,19 @@ def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: 
     return jax.jit(sm), n
 
 
-def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: bool = False):
+def make_pool_runner(
+    robot: RobotConfig,
+    st: Static,
+    lanes: int | tuple[int, ...],
+    share: bool = False,
+    share_runs: int | None = None,
+):
     """A jit-compiled function: batched EpisodeParams (E, ...) → Trace (E, ...), E episodes
     through ``lanes`` lanes over every device (:func:`pooled`); E is padded with copies of
     the last episode up to a multiple of the device count, and the padding dropped.
     ``share``: the episodes that differ only in Algorithm 1's parameters share the steps
-    they have in common (:func:`run_pool`'s groups, within each device's block)."""
+    they have in common (:func:`run_pool`'s groups, within each device's block), dealt
+    to the devices in ``share_runs`` rounds (default: :func:`share_runs`)."""
     jitted, n_dev = pooled(robot, st, lanes, share)
 
     def run(params: EpisodeParams, count: int | None = None, stats: bool = False):
@@ -472,7 +479,7 @@ def make_pool_runner(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...
         params, pad = pad_batch(params, n_dev)
         E = e + pad
         if share:
-            order = _alike_blocks(params, count, n_dev)
+            order = _alike_blocks(params, count, n_dev, share_runs)
         else:
             # episode i to device i mod n, so that each device gets its share of the real ones
             order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)

@@ -465,8 +465,8 @@ class Options(NamedTuple):
     theta_mu: float = 1.5
     # E_0 at which a solve ends: IPOPT's acceptable_tol (1e-6), not its tol (1e-8, which the
     # reference's IPOPT solves use). Along the bench's closed loops the last decade costs
-    # about one iteration in seven (12 % of them) and moves no fidelity figure past its
-    # target by a margin: docs/jax.md, "The solver". tol=1e-8 gives IPOPT's own end.
+    # about one iteration in seven (12 % of them), and every fidelity figure stays far
+    # inside its target (docs/jax.md, "The solver"). tol=1e-8 gives IPOPT's own end.
     tol: float = 1e-6
     reg: float = 1e-6
     reg_indefinite: float = 10.0
