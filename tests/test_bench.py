@@ -1,6 +1,7 @@
 """The benchmark's command line: solver options for ablations (python -m vhmpc_jax.bench)."""
 
 import argparse
+import importlib
 
 import numpy as np
 import pytest
@@ -75,23 +76,18 @@ def test_sharing_counts_each_horizon_prefix_once(n, fork, copies, seed):
     assert r["distinct_iterations"] == its.sum() + other_its[0, fork:n].sum()
 
 
-def test_the_fidelity_command_refuses_a_bad_solver_option_before_it_runs(tmp_path, capsys):
-    # the same parser as the bench's: a bad item is a usage error naming it, and nothing
-    # is written
-    from vhmpc_jax import fidelity
-
+@pytest.mark.parametrize(
+    "module, args, message",
+    [
+        ("fidelity", ["--solver-option", "tol=small"], "'tol=small'"),  # the bench's parser, reused
+        ("bench", ["--share-runs", "0"], "--share-runs 0"),
+    ],
+)
+def test_bad_arguments_are_refused_by_name_before_anything_runs(tmp_path, capsys, module, args, message):
+    # a usage error (exit 2) naming the bad item, and nothing is written
+    main = importlib.import_module(f"vhmpc_jax.{module}").main
     with pytest.raises(SystemExit) as e:
-        fidelity.main(["--out", str(tmp_path / "f"), "--solver-option", "tol=small"])
+        main(["--out", str(tmp_path / "out"), *args])
     assert e.value.code == 2
-    assert "'tol=small'" in capsys.readouterr().err
-    assert not (tmp_path / "f").exists()
-
-
-def test_the_bench_refuses_a_non_positive_share_runs_before_it_runs(tmp_path, capsys):
-    from vhmpc_jax import bench
-
-    with pytest.raises(SystemExit) as e:
-        bench.main(["--out", str(tmp_path / "b"), "--share-runs", "0"])
-    assert e.value.code == 2
-    assert "--share-runs 0" in capsys.readouterr().err
-    assert not (tmp_path / "b").exists()
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
