@@ -55,6 +55,10 @@ NARROW_FACTOR = 8
 NARROW_FLOOR = 1
 NARROW_LEVELS = 2
 CPU_LANES = 16  # lanes per device on a CPU
+# The inertia correction runs in one lane in CORRECTION_SHARE of a pass's (_advance_lanes):
+# 2 of 16 on a CPU, where a pass's indefinite systems numbered 1 or 2 in 92 % of the
+# passes that had any (docs/jax.md)
+CORRECTION_SHARE = 8
 
 
 class Lane(NamedTuple):
@@ -84,11 +88,62 @@ def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep, c: Carry | None
 
 def _advance(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """One interior-point iteration in a lane: (the lane with its new iterate and count,
-    whether its solve has ended)."""
+    whether its solve has ended). Under ``vmap`` the inertia correction runs in every
+    lane where one needs it (:func:`_advance_lanes` runs it only in those)."""
     loop = Loop(robot, st, p)
     it = jaxmpc._iteration(_problem(loop, lane.c, lane.q), lane.it)[0]
     count = lane.count + 1
     return lane._replace(it=it, count=count), it.done | (count >= st.solver.iters)
+
+
+def correction_width(lanes: int) -> int:
+    """How many of ``lanes`` lanes the inertia correction runs in at once (:func:`_advance_lanes`)."""
+    return max(1, lanes // CORRECTION_SHARE)
+
+
+def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
+    """One interior-point iteration in every lane (``p``, ``lane``: a leading axis L),
+    as :func:`_advance` under ``vmap``, but the inertia correction of an indefinite
+    system (:func:`jaxmpc.corrected_gains`: some 18 Riccati recursions) runs only in the
+    busy lanes that need it, gathered into :func:`correction_width` lanes (all L where
+    more need it). Along the bench's closed loops about 4 % of the lanes' iterations need
+    it, so 16 lanes without the gathering ran it in some 40 % of the passes, at about the
+    cost of the rest of the iteration each time (docs/jax.md)."""
+    opt = st.solver
+
+    def start(p, ln):
+        pb = _problem(Loop(robot, st, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        return lin, pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu)
+
+    lin, sys = jax.vmap(start)(p, lane)
+    sm = lin.model
+    system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
+    need = lane.busy & ~sys.pd0
+    L, W = need.shape[0], correction_width(need.shape[0])
+    plain = (sys.Ks[:, 1], sys.ks[:, 1])  # where no lane needs it: the unshifted gains, unused
+    every = jax.vmap(lambda *a: jaxmpc.corrected_gains(opt, *a))
+
+    def gathered():
+        at = jnp.nonzero(need, size=W, fill_value=L)[0]
+        Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
+        return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
+
+    def some():
+        if W >= L:
+            return every(*system)
+        return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+
+    Kc, kc = jax.lax.cond(jnp.any(need), some, lambda: plain)
+
+    def finish(p, ln, lin, sys, Kc, kc):
+        pb = _problem(Loop(robot, st, p), ln.c, ln.q)
+        step = pb.riccati_finish(lin.model, lin.gu, ln.it.s, sys, Kc, kc)
+        it = jaxmpc._stepped(pb, ln.it, lin, step)[0]
+        count = ln.count + 1
+        return ln._replace(it=it, count=count), it.done | (count >= opt.iters)
+
+    return jax.vmap(finish)(p, lane, lin, sys, Kc, kc)
 
 
 def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved):
@@ -134,7 +189,10 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     rollout, Algorithm 1, the warm start, the next solve's first iterate) run under a
     branch, skipped in the passes where no busy lane's step ends: most passes of a narrow
     pool (docs/jax.md)."""
-    lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
+    if st.solver.linear_solver == "riccati":
+        lane, solved = _advance_lanes(robot, st, p, lane)
+    else:
+        lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
     ends = jax.vmap(lambda p, ln, s: _end_step(robot, st, p, ln, s))
     shapes = jax.eval_shape(ends, p, lane, solved)
 

@@ -555,6 +555,41 @@ def _solution(pb: _Problem, u, z, its, residual=0.0) -> Solution:
     )
 
 
+class RiccatiSystem(NamedTuple):
+    """One Newton step's LQ system (the barrier's stage blocks) and its Riccati recursions
+    at the shifts (−reg, 0, reg)."""
+
+    Q: jax.Array  # (N, 5, 5) stage blocks: the Lagrangian's Hessian plus the barrier's
+    q: jax.Array  # (N, 5)
+    Ks: jax.Array  # (3, N, 2, 3) the gains at the three shifts
+    ks: jax.Array  # (3, N, 2)
+    pd_reg: jax.Array  # () bool: K − reg·I is positive definite
+    pd0: jax.Array  # () bool: K is
+
+
+def corrected_gains(opt: Options, A, B, Q, q, HN, gN):
+    """The gains (K, k) of the LQ system (:func:`riccati`'s arguments) shifted by
+    reg_indefinite − λ_min, the inertia correction of an indefinite system: λ_min
+    bracketed on a geometric grid of shifts and refined evenly inside the bracket (all the
+    trial recursions of a round at once, :func:`first_definite`). No gradient through
+    the shift."""
+    dt = q.dtype
+    sg = jax.lax.stop_gradient
+    As, Bs, Qs, qs, HNs, gNs = (sg(a) for a in (A, B, Q, q, HN, gN))
+
+    def negatives(delta):
+        return riccati(As, Bs, Qs, qs, HNs, gNs, delta)[2]
+
+    coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=dt)
+    j, found = first_definite(negatives, coarse, opt.inertia_groups[0])
+    upper = jnp.where(found, coarse[j], 2.0 * coarse[-1])
+    lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
+    fine = lower + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=dt) / opt.inertia_fine
+    i, _ = first_definite(negatives, fine, opt.inertia_groups[1])
+    minus_lmin = jnp.where(found, fine[i], upper)
+    return riccati(A, B, Q, q, HN, gN, opt.reg_indefinite + minus_lmin)[:2]
+
+
 class _Problem:
     """One problem's functions for :func:`solve`: objective, inequalities, merit, Newton step."""
 
@@ -647,56 +682,54 @@ class _Problem:
         return du, J @ du + (gu - s), d.grad_f @ du
 
     def _riccati_step(self, sm: StageModel, gu, s, z, mu, plain):
-        opt, N, d_rows, nu_ = self.opt, self.N, self.d_rows, 2 * self.N
-        dt = s.dtype
+        """The Newton step by the Riccati recursion over the stages, with the inertia
+        correction as in the dense method: no shift when K − reg·I is positive definite,
+        reg when only K is, else reg_indefinite − λ_min (:func:`corrected_gains`, which
+        runs only where some problem of the batch needs it)."""
+        opt = self.opt
+        if plain:
+            Q, q = self._blocks(sm, gu, s, z, mu)
+            return self._lq_step(sm, gu, s, *riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg)[:2])
+        sys = self.riccati_system(sm, gu, s, z, mu)
+        system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
+        if opt.batch_axis is None:
+            Kc, kc = corrected_gains(opt, *system)
+        else:
+            # A collective over the batch gives an unbatched predicate, so this is a real
+            # branch under vmap, not a select that computes both sides.
+            anyone = jax.lax.pmax((~sys.pd0).astype(jnp.int32), opt.batch_axis) > 0
+            Kc, kc = jax.lax.cond(anyone, lambda: corrected_gains(opt, *system), lambda: (sys.Ks[1], sys.ks[1]))
+        return self.riccati_finish(sm, gu, s, sys, Kc, kc)
+
+    def riccati_system(self, sm: StageModel, gu, s, z, mu) -> RiccatiSystem:
+        """The step's system at (s, z, μ) (:meth:`_blocks`) and its recursions at the
+        shifts (−reg, 0, reg) (see :class:`RiccatiSystem`)."""
+        Q, q = self._blocks(sm, gu, s, z, mu)
+        # One recursion over the shifts (−reg, 0, reg) gives the inertia tests and the
+        # steps of the first two cases of the inertia correction (corrected_gains) together.
+        deltas = jnp.asarray([-self.opt.reg, 0.0, self.opt.reg], s.dtype)
+        Ks, ks, negs = jax.vmap(lambda d: riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, d))(deltas)
+        return RiccatiSystem(Q, q, Ks, ks, negs[0] == 0, negs[1] == 0)
+
+    def _blocks(self, sm: StageModel, gu, s, z, mu):
+        """The condensed system K Δu = −∇f + Jᵀr of the step at (s, z, μ), stage by stage:
+        the LQ model's blocks (Q, q) (:func:`riccati`)."""
+        N, d_rows, nu_ = self.N, self.d_rows, 2 * self.N
         sig = z / s
         r = mu / s - sig * (gu - s)
         sc, slo, shi = sig[:d_rows].reshape(N, -1), sig[d_rows:-nu_].reshape(N, 2), sig[-nu_:].reshape(N, 2)
         rc, rlo, rhi = r[:d_rows].reshape(N, -1), r[d_rows:-nu_].reshape(N, 2), r[-nu_:].reshape(N, 2)
-        # The condensed system K Δu = −∇f + Jᵀr, stage by stage: the barrier adds
-        # Cyᵀ diag(σ) Cy to each stage block and σ_lo + σ_hi to its u-diagonal.
+        # The barrier adds Cyᵀ diag(σ) Cy to each stage block and σ_lo + σ_hi to its u-diagonal.
         Q = sm.H + jnp.einsum("kcy,kc,kcz->kyz", sm.Cy, sc, sm.Cy)
         Q = Q.at[:, 3:, 3:].add(jax.vmap(jnp.diag)(slo + shi))
         q = sm.gy - jnp.einsum("kcy,kc->ky", sm.Cy, rc)
-        q = q.at[:, 3:].add(-(rlo - rhi))
-        # Inertia correction as in the dense method: no shift when K − reg·I is positive
-        # definite, reg when only K is, else reg_indefinite − λ_min with λ_min bracketed
-        # on a geometric grid of shifts and refined evenly inside the bracket (all the
-        # trial recursions run at once). One recursion over the shifts (−reg, 0, reg) gives
-        # the inertia tests and the steps of the first two cases together; the bracket and
-        # its recursion run only where the system is indefinite. No gradient through the
-        # shift.
-        if plain:
-            return self._lq_step(sm, gu, s, *riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg)[:2])
-        deltas = jnp.asarray([-opt.reg, 0.0, opt.reg], dt)
-        Ks, ks, negs = jax.vmap(lambda d: riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, d))(deltas)
-        pd_reg, pd0 = negs[0] == 0, negs[1] == 0
-        Qs, qs, HN, gN = (jax.lax.stop_gradient(a) for a in (Q, q, sm.HN, sm.gN))
-        As, Bs = jax.lax.stop_gradient(sm.A), jax.lax.stop_gradient(sm.B)
+        return Q, q.at[:, 3:].add(-(rlo - rhi))
 
-        def negatives(delta):
-            return riccati(As, Bs, Qs, qs, HN, gN, delta)[2]
-
-        def corrected():
-            """The gains of the system shifted by reg_indefinite − λ_min."""
-            coarse = 1e-4 * 2.0 ** jnp.arange(opt.inertia_coarse, dtype=dt)
-            j, found = first_definite(negatives, coarse, opt.inertia_groups[0])
-            upper = jnp.where(found, coarse[j], 2.0 * coarse[-1])
-            lower = jnp.where(j > 0, coarse[jnp.maximum(j - 1, 0)], 0.0)
-            fine = lower + (upper - lower) * jnp.arange(1, opt.inertia_fine + 1, dtype=dt) / opt.inertia_fine
-            i, _ = first_definite(negatives, fine, opt.inertia_groups[1])
-            minus_lmin = jnp.where(found, fine[i], upper)
-            return riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, opt.reg_indefinite + minus_lmin)[:2]
-
-        if opt.batch_axis is None:
-            Kc, kc = corrected()
-        else:
-            # A collective over the batch gives an unbatched predicate, so this is a real
-            # branch under vmap, not a select that computes both sides.
-            anyone = jax.lax.pmax((~pd0).astype(jnp.int32), opt.batch_axis) > 0
-            Kc, kc = jax.lax.cond(anyone, corrected, lambda: (Ks[1], ks[1]))
-        K = jnp.where(pd_reg, Ks[1], jnp.where(pd0, Ks[2], Kc))
-        k = jnp.where(pd_reg, ks[1], jnp.where(pd0, ks[2], kc))
+    def riccati_finish(self, sm: StageModel, gu, s, sys: RiccatiSystem, Kc, kc):
+        """The step from the system's gains: no shift when K − reg·I is positive definite,
+        reg when only K is, else the corrected gains (Kc, kc) (:func:`corrected_gains`)."""
+        K = jnp.where(sys.pd_reg, sys.Ks[1], jnp.where(sys.pd0, sys.Ks[2], Kc))
+        k = jnp.where(sys.pd_reg, sys.ks[1], jnp.where(sys.pd0, sys.ks[2], kc))
         return self._lq_step(sm, gu, s, K, k)
 
     def _lq_step(self, sm: StageModel, gu, s, K, k):
@@ -765,16 +798,44 @@ def _monotone_mu(pb: _Problem, gl, gu, s, z, mu):
     return mu
 
 
+class Linearized(NamedTuple):
+    """An iteration's start: the problem's model at the iterate (:meth:`_Problem.linearize`),
+    whether the iterate already solves it, and the barrier parameter of its step."""
+
+    f0: jax.Array
+    gu: jax.Array
+    gl: jax.Array
+    model: StageModel | Derivatives
+    mu: jax.Array
+    done: jax.Array
+
+
+def _linearized(pb: _Problem, st: _State) -> Linearized:
+    """The first part of an iteration: the model at the iterate, the end test (E_0 ≤ tol)
+    and the monotone rule's μ."""
+    opt = pb.opt
+    f0, gu, gl, model = pb.linearize(st.u, st.z)
+    done, mu = jnp.asarray(False), st.mu
+    if opt.mu_strategy == "monotone":
+        done = pb.kkt_error(gl, gu, st.s, st.z, 0.0) <= opt.tol
+        mu = _monotone_mu(pb, gl, gu, st.s, st.z, mu)
+    return Linearized(f0, gu, gl, model, mu, done)
+
+
 def _iteration(pb: _Problem, st: _State):
     """One interior-point iteration: the next iterate, and (step length taken, accepted)."""
+    lin = _linearized(pb, st)
+    return _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))
+
+
+def _stepped(pb: _Problem, st: _State, lin: Linearized, step):
+    """The rest of an iteration from its start ``lin`` and the Newton step
+    ``step`` = (Δu, Δs, ∇f·Δu) (:meth:`_Problem.step`): the merit weight, the fraction to
+    the boundary, the line search and μ: (the next iterate, (step length taken, accepted))."""
     opt = pb.opt
-    u, s, z, mu, nu, _ = st
-    f0, gu, gl, model = pb.linearize(u, z)
-    done = jnp.asarray(False)
-    if opt.mu_strategy == "monotone":
-        done = pb.kkt_error(gl, gu, s, z, 0.0) <= opt.tol
-        mu = _monotone_mu(pb, gl, gu, s, z, mu)
-    du, ds, slope = pb.step(model, gu, u, s, z, mu)
+    u, s, z, _, nu, _ = st
+    f0, gu, mu, done = lin.f0, lin.gu, lin.mu, lin.done
+    du, ds, slope = step
     nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, gu, slope, ds)))
     sig = z / s
     dz = mu / s - z - sig * ds
