@@ -468,6 +468,49 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
     _assert_same_episodes(got, ref, enumerate(order))
 
 
+def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, train):
+    # pool._advance_lanes runs the inertia correction only in the busy lanes whose system
+    # is indefinite, gathered into correction_width(L) lanes (all L where more need it):
+    # each lane's iteration must be the one the vmapped per-lane iteration gives it, in
+    # passes where no lane, a few lanes and more lanes than the width need it (all three
+    # must occur below). Tolerance 1e-9: the same arithmetic over batches of other sizes,
+    # which XLA may round differently in the last digits; a lane given another lane's
+    # correction, or none, differs by orders more.
+    from vhmpc_jax import bench
+
+    L = 8
+    width = pool.correction_width(L)
+    st_ = _loop_static(robot)
+    st_ = st_._replace(solver=st_.solver._replace(batch_axis=batched.BATCH_AXIS))
+    params = bench.population_params(robot, train, bench.draw_population(L, seed=3))
+    lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
+
+    def indefinite(p, ln):
+        pb = pool._problem(batched.Loop(robot, st_, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        return ~pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu).pd0
+
+    needs = jax.jit(jax.vmap(indefinite))
+    passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])
+    gathered = jax.jit(lambda p, ln: pool._advance_lanes(robot, st_, p, ln))
+    alone = jax.jit(jax.vmap(lambda p, ln: pool._advance(robot, st_, p, ln), axis_name=batched.BATCH_AXIS))
+    seen = set()
+    for _ in range(300):
+        count = int(np.sum(np.asarray(needs(params, lanes) & lanes.busy)))
+        kind = 0 if count == 0 else 1 if count <= width else 2
+        if kind not in seen:
+            seen.add(kind)
+            (got, got_end), (ref, ref_end) = gathered(params, lanes), alone(params, lanes)
+            assert np.array_equal(np.asarray(got_end), np.asarray(ref_end)), count
+            for a, b in zip(jax.tree.leaves(got.it), jax.tree.leaves(ref.it), strict=True):
+                a, b = np.asarray(a, float), np.asarray(b, float)
+                assert np.allclose(a, b, rtol=1e-9, atol=1e-9), (count, np.abs(a - b).max())
+        if seen == {0, 1, 2}:
+            break
+        lanes = passes(params, lanes)
+    assert seen == {0, 1, 2}, seen
+
+
 def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runner, train, evaluation, robot):
     # Six Algorithm 1 episodes: five of the training scenario (one class) and one of the
     # evaluation scenario (a class of its own). The training rules are chosen to share:
