@@ -637,6 +637,14 @@ def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
         pool.widths(0)
 
 
+def test_cpu_lanes_grow_with_the_episodes_in_powers_of_two_between_16_and_64():
+    got = [pool.cpu_lanes(e) for e in range(1, 3000)]
+    assert set(got) == {16, 32, 64}
+    assert all(a <= b for a, b in zip(got, got[1:], strict=False))  # never fewer for more episodes
+    # about 8 episodes per lane where the bounds allow: 32 lanes for 250, 64 for 1000
+    assert pool.cpu_lanes(250) == 32 and pool.cpu_lanes(1000) == 64 and pool.cpu_lanes(25) == 16
+
+
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
     # The real-time plant mode: each solve lasts the timing model's τ(N), the plant moves
     # under the previous command meanwhile, the warm start is not shifted. The reference

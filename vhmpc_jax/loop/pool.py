@@ -54,7 +54,11 @@ DEVICE_AXIS = "devices"
 NARROW_FACTOR = 8
 NARROW_FLOOR = 1
 NARROW_LEVELS = 2
-CPU_LANES = 16  # lanes per device on a CPU
+# Lanes per device on a CPU: the power of two nearest a device's episodes / CPU_EPISODES_PER_LANE,
+# between CPU_LANES and CPU_LANES_MAX (measured best at 500 and 2000 episodes: 32 and 64, docs/jax.md)
+CPU_LANES = 16
+CPU_LANES_MAX = 64
+CPU_EPISODES_PER_LANE = 8
 # The inertia correction runs in one lane in CORRECTION_SHARE of a pass's (_advance_lanes):
 # 2 of 16 on a CPU, where a pass's indefinite systems numbered 1 or 2 in 92 % of the
 # passes that had any (docs/jax.md)
@@ -608,11 +612,19 @@ def _alike_blocks(params: EpisodeParams, count: int, n_dev: int, runs: int | Non
 
 
 def default_lanes(episodes: int) -> tuple[int, ...]:
-    """The pool's widths over every device for ``episodes`` episodes: on a CPU 16 lanes per
-    device, then 2 once no episode waits (:func:`widths`; measured best there, docs/jax.md),
-    elsewhere a quarter of the episodes, narrowed the same way (not measured); each a
-    multiple of the device count."""
+    """The pool's widths over every device for ``episodes`` episodes: on a CPU
+    :func:`cpu_lanes` per device, then an eighth of them once no episode waits
+    (:func:`widths`; measured best there, docs/jax.md), elsewhere a quarter of the
+    episodes, narrowed the same way (not measured); each a multiple of the device count."""
     n = len(jax.devices())
     each = -(-episodes // n)
-    per = CPU_LANES if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
+    per = cpu_lanes(each) if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
     return tuple(n * w for w in widths(max(1, min(per, each))))
+
+
+def cpu_lanes(each: int) -> int:
+    """Lanes per device on a CPU for ``each`` episodes per device: the power of two nearest
+    each / CPU_EPISODES_PER_LANE, clipped to [CPU_LANES, CPU_LANES_MAX] (16 up to 181
+    episodes, 32 from 182 to 362, 64 from 363)."""
+    target = max(each / CPU_EPISODES_PER_LANE, 1.0)
+    return int(np.clip(2 ** round(np.log2(target)), CPU_LANES, CPU_LANES_MAX))
