@@ -1,6 +1,7 @@
 """Where one pass of the pool of lanes spends its time (docs/jax.md).
 
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
+                                       [--inertia] [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
 (threshold, expanded horizon) drawn with seed 0), one device: ``--lanes`` lanes start
@@ -12,7 +13,10 @@ runs ``--passes`` times; the best of three such runs is reported per pass. With
 code each kernel belongs to, and the share of the kernels that evaluate sin or cos is
 printed (docs/jax.md: XLA recomputed them inside fused stage Hessians). With ``--parts``,
 the interior-point iteration alone is timed too (the rest of a pass is the ends of
-control steps). Run it under
+control steps). With ``--inertia``, the passes are replayed and each counts its busy lanes
+whose Newton system is indefinite (the ones that need the inertia correction, which
+:func:`vhmpc_jax.loop.pool._advance_lanes` gathers into ``pool.correction_width`` lanes).
+``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.
 """
@@ -34,6 +38,7 @@ import jax.numpy as jnp
 from vhmpc_jax import bench
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.loop import batched, pool
+from vhmpc_jax.solvers import jaxmpc
 
 
 def lanes_of(robot, train, lanes: int, seed: int = 0):
@@ -119,6 +124,23 @@ def iterations_only(robot, st):
     return jax.jit(jax.vmap(lambda p, lane: pool._advance(robot, st, p, lane), axis_name=batched.BATCH_AXIS))
 
 
+def inertia_counts(robot, st, p, lanes0, passes: int):
+    """Per pass from ``lanes0``: the number of busy lanes whose Newton system is indefinite."""
+
+    def indefinite(p, ln):
+        pb = pool._problem(batched.Loop(robot, st, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        return ln.busy & ~pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu).pd0
+
+    needs = jax.jit(jax.vmap(indefinite))
+    step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])
+    lanes, out = lanes0, []
+    for _ in range(passes):
+        out.append(int(jnp.sum(needs(p, lanes))))
+        lanes = step(p, lanes)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.profile_pool", description=__doc__.splitlines()[0]
@@ -131,11 +153,25 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also time the interior-point iteration without the ends of steps",
     )
+    ap.add_argument(
+        "--inertia", action="store_true", help="also count each pass's lanes with an indefinite system"
+    )
+    ap.add_argument(
+        "--solver-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a jaxmpc.Options field, as the bench's option (repeatable)",
+    )
     args = ap.parse_args(argv)
+    try:
+        overrides = bench.solver_options(args.solver_option)
+    except ValueError as e:
+        ap.error(str(e))
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
     st = batched.static_for(robot, train.time_limit, "fixed")
-    st = st._replace(solver=st.solver._replace(batch_axis=batched.BATCH_AXIS))
+    st = st._replace(solver=st.solver._replace(batch_axis=batched.BATCH_AXIS, **overrides))
     for L in (int(t) for t in args.lanes.split(",")):
         p = lanes_of(robot, train, L)
         lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))
@@ -148,6 +184,17 @@ def main(argv: list[str] | None = None) -> int:
                 f"  the interior-point iteration alone: {alone * 1e3:.3f} ms per pass; the ends of "
                 f"steps (solution, Algorithm 1, warm start, first iterate): {(best - alone) * 1e3:.3f} ms "
                 f"({(best - alone) / best:.0%})",
+                flush=True,
+            )
+        if args.inertia:
+            counts = inertia_counts(robot, st, p, lanes0, args.passes)
+            width = pool.correction_width(L)
+            some = [c for c in counts if c]
+            print(
+                f"  indefinite systems: {sum(counts) / (L * len(counts)):.1%} of the lane-iterations; "
+                f"passes with any {len(some) / len(counts):.0%}, of them with at most {width} "
+                f"(the correction's width) {sum(c <= width for c in some) / max(len(some), 1):.0%}; "
+                f"passes by count {collections.Counter(counts).most_common()}",
                 flush=True,
             )
         if args.breakdown:

@@ -56,8 +56,9 @@ def solver_options(items: list[str]) -> dict:
                 if text.lower() not in ("true", "false"):
                     raise ValueError
                 value = text.lower() == "true"
-            elif kind is tuple:
-                value = tuple(float(v) for v in text.split(","))
+            elif kind is tuple:  # of the default's element type (alphas: floats, inertia_groups: ints)
+                elem = type(defaults[key][0]) if defaults[key] else float
+                value = tuple(elem(v) for v in text.split(","))
             elif defaults[key] is None:
                 value = None if text.lower() == "none" else float(text)
             else:

@@ -698,7 +698,8 @@ class _Problem:
             # A collective over the batch gives an unbatched predicate, so this is a real
             # branch under vmap, not a select that computes both sides.
             anyone = jax.lax.pmax((~sys.pd0).astype(jnp.int32), opt.batch_axis) > 0
-            Kc, kc = jax.lax.cond(anyone, lambda: corrected_gains(opt, *system), lambda: (sys.Ks[1], sys.ks[1]))
+            unshifted = (sys.Ks[1], sys.ks[1])  # not used where no problem is indefinite
+            Kc, kc = jax.lax.cond(anyone, lambda: corrected_gains(opt, *system), lambda: unshifted)
         return self.riccati_finish(sm, gu, s, sys, Kc, kc)
 
     def riccati_system(self, sm: StageModel, gu, s, z, mu) -> RiccatiSystem:
