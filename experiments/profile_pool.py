@@ -118,9 +118,12 @@ def per_pass(fn, p, lanes0, passes: int):
 
 
 def iterations_only(robot, st):
-    """A pass without the ends of steps: the interior-point iteration in every lane (a
-    lane whose solve has ended iterates on, at the same cost)."""
+    """A pass without the ends of steps: the interior-point iteration in every lane, as the
+    pass runs it (:func:`pool._advance_lanes`; a lane whose solve has ended iterates on,
+    frozen, and needs no inertia correction)."""
 
+    if st.solver.linear_solver == "riccati":
+        return jax.jit(lambda p, lane: pool._advance_lanes(robot, st, p, lane))
     return jax.jit(jax.vmap(lambda p, lane: pool._advance(robot, st, p, lane), axis_name=batched.BATCH_AXIS))
 
 

@@ -13,6 +13,8 @@ the next one's solve in the same pass (:class:`~vhmpc_jax.loop.batched.Loop`'s h
 shared with the batched loop), and a lane whose episode has ended loads the next waiting
 one. The work of E episodes over L lanes is then about their total iterations / L, not
 L × (the sum over steps of the slowest member's iterations).
+The iteration's costliest rare part, the inertia correction of an indefinite Newton
+system, runs only in the lanes that need it, gathered (:func:`_advance_lanes`).
 
 With ``share`` (the tuner's evaluator, the bench), episodes that differ only in
 Algorithm 1's parameters run the steps their horizon choices have in common once: they
