@@ -321,9 +321,27 @@ def test_jax_evaluator_keeps_one_batch_shape_and_padding_does_not_change_results
     from vhmpc_jax.tune.evaluate import JaxEvaluator
 
     cfg = load_tune_config(TUNE / "demo.toml").with_overrides(population=4)
-    ev = JaxEvaluator(cfg, 4)
+    ev = JaxEvaluator(cfg, 4, cache=False)  # every call runs its individuals
     X = np.array([[0.5, 16.0], [1.2, 8.0], [2.0, 20.0], [0.9, 16.0]])
     F4, _ = ev(X)
     F3, _ = ev(X[:3])  # a shrunken offspring set: padded to 4, padding dropped
-    assert ev.runner.jitted._cache_size() == 1
+    assert ev.runner.jitted._cache_size() == 1 and ev.ran == 7
     assert np.array_equal(F3, F4[:3])
+
+
+def test_jax_evaluator_takes_episodes_already_run_from_its_cache_and_runs_the_others():
+    from vhmpc_jax.tune.evaluate import JaxEvaluator
+
+    cfg = load_tune_config(TUNE / "demo.toml").with_overrides(population=4)
+    ev = JaxEvaluator(cfg, 4)
+    X = np.array([[0.5, 16.0], [1.2, 8.0], [2.0, 20.0]])
+    F, cols = ev(X)
+    assert ev.ran == 3
+    # the same rules again, and one whose threshold moved by 1 µm (the same choices):
+    # found, not run, with the summaries of their runs
+    again, cols2 = ev(np.array([[1.2, 8.0], [0.5 + 1e-6, 16.0], [2.0, 20.0]]))
+    assert ev.ran == 3 and np.array_equal(again, F[[1, 0, 2]])
+    assert all(np.array_equal(cols2[k], cols[k][[1, 0, 2]], equal_nan=True) for k in cols)
+    # a rule that chooses other horizons (N = 2 throughout) runs
+    ev(np.array([[0.5, 2.0]]))
+    assert ev.ran == 4 and ev.cache.hits == 3 and ev.cache.misses == 4

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vhmpc_jax.config import RobotConfig, Scenario
+from vhmpc_jax.config import HorizonRule, RobotConfig, Scenario
 from vhmpc_jax.parallel import process_map
 from vhmpc_jax.problem import SolveStatus
 from vhmpc_jax.tune.config import TuneConfig
@@ -95,13 +95,17 @@ class JaxEvaluator(Evaluator):
     """Batched JAX closed loops (fixed mode) for up to ``batch`` individuals per call, run
     through a pool of lanes without lockstep that shares the steps the individuals have in
     common (:mod:`vhmpc_jax.loop.pool`); the padding up to ``batch`` keeps one
-    compilation and costs no lane time."""
+    compilation and costs no lane time. Individuals whose rules run episodes already run
+    in an earlier call (their horizon choices found in an
+    :class:`~vhmpc_jax.tune.episode_cache.EpisodeCache`) take those episodes' summaries
+    and do not run; ``cache=False`` runs every individual."""
 
-    def __init__(self, cfg: TuneConfig, batch: int):
+    def __init__(self, cfg: TuneConfig, batch: int, cache: bool = True):
         import jax
         import jax.numpy as jnp
 
         from vhmpc_jax.loop import batched, pool
+        from vhmpc_jax.tune.episode_cache import EpisodeCache
 
         self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
         robot = cfg.robot
@@ -111,16 +115,31 @@ class JaxEvaluator(Evaluator):
         episodes = batch * len(cfg.scenarios)
         # the individuals of a generation share the steps their horizons have in common
         self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes), share=True)
+        self.cache = EpisodeCache(cfg.scenarios, robot, self.capacity) if cache else None
+        self.ran = 0  # individuals run (the others were found in the cache)
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
         X = np.asarray(X, float)
         P, S = len(X), len(self.cfg.scenarios)
         if P > self.batch:
             raise ValueError(f"{P} individuals for an evaluator of batch {self.batch}")
-        Xp = np.concatenate([X, np.repeat(X[-1:], self.batch - P, axis=0)])
+        rules = [rule(self.cfg.robot, x).horizon_rule for x in X]
+        found: list[list[dict | None]] = [[None] * S for _ in range(P)]
+        if self.cache is not None:
+            found = [[self.cache.find(j, r) for j in range(S)] for r in rules]
+        run = [i for i in range(P) if any(f is None for f in found[i])]
+        if run:
+            for i, eps in zip(run, self._run(X[run], [rules[i] for i in run]), strict=True):
+                found[i] = eps
+        self.ran += len(run)
+        return aggregate(found, self.cfg.robot, self.cfg.aggregate)
+
+    def _run(self, X: np.ndarray, rules: list[HorizonRule]) -> list[list[dict]]:
+        """The episode summaries of individuals X on every scenario, run through the pool
+        (and recorded in the cache)."""
+        P, S = len(X), len(self.cfg.scenarios)
         params = []
-        for x in Xp:
-            r = rule(self.cfg.robot, x).horizon_rule
+        for r in rules + [rules[-1]] * (self.batch - P):
             params += [self._batched.with_rule(p, r.k, r.large_per_size) for p in self.base]
         stacked = self._jax.tree.map(self._jnp.asarray, self._batched.stack(params))
         trace = self._jax.block_until_ready(self.runner(stacked, P * S))
@@ -128,13 +147,20 @@ class JaxEvaluator(Evaluator):
         summaries = []
         for i in range(P):
             robot_i = rule(self.cfg.robot, X[i])
-            summaries.append(
-                [
-                    self._batched.to_episode(trace, i * S + j, s, robot_i, None, False).summary
-                    for j, s in enumerate(self.cfg.scenarios)
-                ]
-            )
-        return aggregate(summaries, self.cfg.robot, self.cfg.aggregate)
+            eps = []
+            for j, s in enumerate(self.cfg.scenarios):
+                ep = self._batched.to_episode(trace, i * S + j, s, robot_i, None, False)
+                if self.cache is not None:
+                    self.cache.add(j, ep.x, ep.horizon, ep.summary)
+                eps.append(ep.summary)
+            summaries.append(eps)
+        return summaries
+
+    def progress(self) -> dict:
+        """The share of episodes found in the cache so far (for the progress bar)."""
+        c = self.cache
+        total = c.hits + c.misses if c is not None else 0
+        return {"reused": f"{c.hits / total:.0%}" if total else "-"}
 
 
 def _ipopt_episode(job: tuple[Scenario, RobotConfig, str]) -> dict:
