@@ -38,7 +38,6 @@ import jax.numpy as jnp
 from vhmpc_jax import bench
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.loop import batched, pool
-from vhmpc_jax.solvers import jaxmpc
 
 
 def lanes_of(robot, train, lanes: int, seed: int = 0):
@@ -131,9 +130,7 @@ def inertia_counts(robot, st, p, lanes0, passes: int):
     """Per pass from ``lanes0``: the number of busy lanes whose Newton system is indefinite."""
 
     def indefinite(p, ln):
-        pb = pool._problem(batched.Loop(robot, st, p), ln.c, ln.q)
-        lin = jaxmpc._linearized(pb, ln.it)
-        return ln.busy & ~pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu).pd0
+        return ln.busy & ~pool._lane_system(robot, st, p, ln)[1].pd0
 
     needs = jax.jit(jax.vmap(indefinite))
     step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])

@@ -19,8 +19,8 @@ from vhmpc_jax.tune.episode_cache import EpisodeCache
     )
 )
 def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, train, robot):
-    # IPOPT episodes (deterministic for a horizon sequence, and the same NumPy distances
-    # and Algorithm 1 the cache applies) of drawn rules, looked up before each is added:
+    # IPOPT episodes (deterministic for a horizon sequence, and the same distances and
+    # Algorithm 1 the cache applies) of drawn rules, looked up before each is added:
     # a found summary must be one with the rule's own horizons (and then its whole
     # summary), and a miss must mean no episode run so far had them.
     measured = ("mean_solve_ms", "solves_per_s")  # wall-clock figures of the IPOPT run
@@ -30,7 +30,7 @@ def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, t
             k: v for k, v in b.items() if k not in measured
         }
 
-    cache = EpisodeCache([train], robot, 1)
+    cache = EpisodeCache([train], robot)
     run: list[dict] = []
     for threshold, large in rules:
         r = robot.with_rule(threshold, large)

@@ -486,9 +486,7 @@ def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, t
     lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
 
     def indefinite(p, ln):
-        pb = pool._problem(batched.Loop(robot, st_, p), ln.c, ln.q)
-        lin = jaxmpc._linearized(pb, ln.it)
-        return ~pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu).pd0
+        return ~pool._lane_system(robot, st_, p, ln)[1].pd0
 
     needs = jax.jit(jax.vmap(indefinite))
     passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])

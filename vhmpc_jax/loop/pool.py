@@ -107,6 +107,14 @@ def correction_width(lanes: int) -> int:
     return max(1, lanes // CORRECTION_SHARE)
 
 
+def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
+    """A lane's iteration up to its Newton system: (:class:`jaxmpc.Linearized`,
+    :class:`jaxmpc.RiccatiSystem`); ``~system.pd0``: the system needs the inertia correction."""
+    pb = _problem(Loop(robot, st, p), lane.c, lane.q)
+    lin = jaxmpc._linearized(pb, lane.it)
+    return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lane.it.z, lin.mu)
+
+
 def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """One interior-point iteration in every lane (``p``, ``lane``: a leading axis L),
     as :func:`_advance` under ``vmap``, but the inertia correction of an indefinite
@@ -116,13 +124,7 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     it, so 16 lanes without the gathering ran it in some 40 % of the passes, at about the
     cost of the rest of the iteration each time (docs/jax.md)."""
     opt = st.solver
-
-    def start(p, ln):
-        pb = _problem(Loop(robot, st, p), ln.c, ln.q)
-        lin = jaxmpc._linearized(pb, ln.it)
-        return lin, pb.riccati_system(lin.model, lin.gu, ln.it.s, ln.it.z, lin.mu)
-
-    lin, sys = jax.vmap(start)(p, lane)
+    lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     need = lane.busy & ~sys.pd0

@@ -13,12 +13,12 @@ generation does (the tree evaluator reads 90 % of its steps from earlier generat
 An :class:`EpisodeCache` keeps, per scenario, a trie of the episodes run so far: a node
 per prefix with d_k, its children by horizon, and the episode's summary where an episode
 ends there. Looking an individual up walks the trie applying its rule
-(:func:`vhmpc_jax.horizon.algorithm1`, the loop's own function) to each node's d_k and
-d_{k−1}; it is found when the walk reaches an end, else it must run. The summary does
-not depend on the rule, so a found individual gets exactly the summary its own run would
-give, up to one thing: d_k is recomputed here from the recorded state with NumPy, so a
-threshold within rounding (~1e-16 m) of a distance could be decided otherwise than the
-JAX loop decides it. Only whole episodes are reused: the states and warm starts of
+(:func:`vhmpc_jax.horizon.select_horizon`, the reference loop's Algorithm 1) to each
+node's d_k and d_{k−1}; it is found when the walk reaches an end, else it must run. The
+summary does not depend on the rule, so a found individual gets exactly the summary its
+own run would give, up to one thing: d_k is recomputed here from the recorded state with
+NumPy, so a threshold within rounding (~1e-16 m) of a distance could be decided
+otherwise than the JAX loop decides it. Only whole episodes are reused: the states and warm starts of
 unfinished prefixes are not kept, so a new episode runs from its start.
 """
 
@@ -27,9 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from vhmpc_jax.config import HorizonRule, RobotConfig, Scenario
-from vhmpc_jax.horizon import algorithm1
-from vhmpc_jax.obstacles import KIND_CODES, pack, signed_distance, sizes
-from vhmpc_jax.ops import NUMPY
+from vhmpc_jax.horizon import select_horizon
+from vhmpc_jax.obstacles import distances
 
 
 class _Node:
@@ -38,48 +37,34 @@ class _Node:
 
     __slots__ = ("dist", "kids", "end")
 
-    def __init__(self, dist: np.ndarray):
+    def __init__(self, dist: np.ndarray | None):
         self.dist = dist
         self.kids: dict[int, _Node] = {}
         self.end: dict | None = None
 
 
 class EpisodeCache:
-    """Finished episodes of each scenario of a tuner configuration, by horizon choices."""
+    """Finished episodes of each scenario of a tuner configuration, by horizon choices.
+    The distances and Algorithm 1 are the reference loop's (``obstacles.distances``,
+    ``horizon.select_horizon``)."""
 
-    def __init__(self, scenarios: tuple[Scenario, ...] | list[Scenario], robot: RobotConfig, capacity: int):
-        self.robot = robot
+    def __init__(self, scenarios: tuple[Scenario, ...] | list[Scenario], robot: RobotConfig):
+        self.scenarios = list(scenarios)
         self.n_min, self.n_max = robot.horizon_min, robot.horizon_max
-        self.last = robot.horizon_rule.multi_obstacle == "last"
-        self._obs = []
-        for s in scenarios:
-            codes, params, valid = pack(s.obstacles, capacity)
-            self._obs.append((codes, params, valid, sizes(np, codes, params)))
-        self._roots: list[_Node | None] = [None] * len(self._obs)
+        self._sizes = [[ob.size for ob in s.obstacles] for s in self.scenarios]
+        self._roots: list[_Node | None] = [None] * len(self.scenarios)
         self.hits = 0
         self.misses = 0
-        self.nodes = 0
 
-    def distances(self, j: int, x) -> np.ndarray:
-        """d at state x in scenario j: (C,), inf for padding slots (as the JAX loop's)."""
-        codes, params, valid, _ = self._obs[j]
-        d = np.array(
-            [
-                signed_distance(NUMPY, "box" if c == KIND_CODES["box"] else "circle", p, x[0], x[1])
-                for c, p in zip(codes, params, strict=True)
-            ]
-        )
-        return np.where(valid, d, np.inf)
+    def _distances(self, j: int, x) -> np.ndarray:
+        return distances(self.scenarios[j].obstacles, np.asarray(x)[:2])
 
     def find(self, j: int, rule: HorizonRule) -> dict | None:
         """The summary of the episode that ``rule`` runs in scenario j, if it was run (counted
         in ``hits`` / ``misses``)."""
-        node = self._roots[j]
-        _, _, valid, size = self._obs[j]
-        prev = np.full(valid.shape, -np.inf)
-        k, big = rule.k, rule.large_per_size
+        node, prev = self._roots[j], None
         while node is not None and node.end is None:
-            n = int(algorithm1(np, node.dist, prev, size, valid, k, big, self.n_min, self.n_max, self.last))
+            n = select_horizon(rule, node.dist, prev, self._sizes[j], self.n_min, self.n_max)
             prev, node = node.dist, node.kids.get(n)
         if node is None:
             self.misses += 1
@@ -91,16 +76,13 @@ class EpisodeCache:
         """Record an episode of scenario j: its states (k, 3) and horizons (k,) at its
         solves, in order, and its summary."""
         if self._roots[j] is None:
-            self._roots[j] = _Node(self.distances(j, states[0]) if len(states) else np.zeros(0))
-            self.nodes += 1
+            self._roots[j] = _Node(self._distances(j, states[0]) if len(states) else None)
         node = self._roots[j]
         for k, n in enumerate(horizons):
             child = node.kids.get(int(n))
             if child is None:
                 # the state after this solve is the next solve's (none after the last)
-                nxt = states[k + 1] if k + 1 < len(states) else None
-                child = _Node(self.distances(j, nxt) if nxt is not None else np.zeros(0))
+                child = _Node(self._distances(j, states[k + 1]) if k + 1 < len(states) else None)
                 node.kids[int(n)] = child
-                self.nodes += 1
             node = child
         node.end = summary

@@ -115,7 +115,7 @@ class JaxEvaluator(Evaluator):
         episodes = batch * len(cfg.scenarios)
         # the individuals of a generation share the steps their horizons have in common
         self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes), share=True)
-        self.cache = EpisodeCache(cfg.scenarios, robot, self.capacity) if cache else None
+        self.cache = EpisodeCache(cfg.scenarios, robot) if cache else None
         self.ran = 0  # individuals run (the others were found in the cache)
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
