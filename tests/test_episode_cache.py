@@ -3,11 +3,15 @@ horizon choices was run, and then it is that episode."""
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from vhmpc_jax.config import ConfigError
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.tune.episode_cache import EpisodeCache
+from vhmpc_jax.tune.search import COLUMNS, Checkpoints, State
 
 
 @settings(max_examples=10, deadline=None)
@@ -43,3 +47,63 @@ def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, t
         cache.add(0, ep.x, ep.horizon, ep.summary)
         run.append(ep.summary)
     assert cache.hits + cache.misses == len(rules)
+
+
+@pytest.fixture(scope="module")
+def saved(train, robot, tmp_path_factory):
+    """A cache of IPOPT episodes of a few rules (each looked up before it is added), and
+    the same cache saved in the tuner's orbax checkpoint and restored into a new cache."""
+    cache = EpisodeCache([train], robot)
+    for threshold, large in [(0.3, 2), (0.9, 16), (1.5, 8), (2.5, 20)]:
+        r = robot.with_rule(threshold, large)
+        ep = run_episode(train, r, ControllerSpec(None))
+        assert cache.find(0, r.horizon_rule) is None
+        cache.add(0, ep.x, ep.horizon, ep.summary)
+    out = tmp_path_factory.mktemp("ckpt")
+    ckpt = Checkpoints(out)
+    one = dict(pop_X=np.zeros((1, 2)), pop_F=np.zeros((1, 2)), pop_rank=np.ones(1), pop_crowding=np.zeros(1))
+    history = np.zeros((1, len(COLUMNS)))
+    ckpt.save(State(generation=0, history=history, hypervolume=np.zeros(1), evaluator=cache.state(), **one))
+    ckpt.close()
+    ckpt = Checkpoints(out)
+    restored_state = ckpt.latest()
+    ckpt.close()
+    restored = EpisodeCache([train], robot)
+    restored.restore(*restored_state.evaluator)
+    return cache, restored
+
+
+def test_a_restored_cache_keeps_its_counters_and_every_whole_summary(saved, robot):
+    cache, restored = saved
+    assert (restored.hits, restored.misses) == (cache.hits, cache.misses) == (0, 4)
+    for threshold, large in [(0.3, 2), (0.9 + 1e-6, 16), (1.5, 8), (2.5, 20)]:
+        r = robot.with_rule(threshold, large).horizon_rule
+        want, got = cache.find(0, r), restored.find(0, r)
+        # the whole summary, its horizons rebuilt from the trie's path
+        assert want is not None and got == want and got["horizons"] == want["horizons"]
+
+
+@settings(max_examples=100, deadline=None)
+@given(threshold=st.floats(0.2, 3.0), large=st.integers(2, 20))
+def test_a_restored_cache_finds_a_drawn_rule_exactly_when_the_saved_one_does(threshold, large, saved, robot):
+    cache, restored = saved
+    r = robot.with_rule(threshold, large).horizon_rule
+    want, got = cache.find(0, r), restored.find(0, r)
+    assert got == want  # both None, or the same summary
+
+
+def test_a_cache_entry_that_is_not_a_trie_of_the_configuration_is_refused(saved, train, robot):
+    cache, _ = saved
+    arrays, data = cache.state()
+    bad = {"s0": {**arrays["s0"], "nodes": arrays["s0"]["nodes"][:, :2]}}
+    with pytest.raises(ConfigError, match=r"ckpt/7: episode cache entry 's0'"):
+        EpisodeCache([train], robot).restore(bad, data, "ckpt/7")
+    with pytest.raises(ConfigError, match=r"entry 's1'.*1 scenario"):
+        EpisodeCache([train], robot).restore(
+            {"s1": arrays["s0"]}, {"summaries": {"s1": data["summaries"]["s0"]}}, "c"
+        )
+    kept = EpisodeCache([train], robot)
+    kept.restore(arrays, data)
+    with pytest.raises(ConfigError):  # a refused restore leaves the cache as it was
+        kept.restore(bad, data, "c")
+    assert kept.find(0, robot.with_rule(0.3, 2).horizon_rule) is not None

@@ -345,3 +345,59 @@ def test_jax_evaluator_takes_episodes_already_run_from_its_cache_and_runs_the_ot
     # a rule that chooses other horizons (N = 2 throughout) runs
     ev(np.array([[0.5, 2.0]]))
     assert ev.ran == 4 and ev.cache.hits == 3 and ev.cache.misses == 4
+
+
+class _Killed(Exception):
+    """Raised by :class:`_Dies` in place of the evaluation that a kill would interrupt."""
+
+
+class _Dies:
+    """An evaluator that records the wrapped one's individuals run after each call, and
+    raises :class:`_Killed` instead of its call number ``at`` (the process killed there)."""
+
+    def __init__(self, ev, at: int | None = None):
+        self.ev, self.at, self.ran = ev, at, []
+
+    def __call__(self, X):
+        if len(self.ran) == self.at:
+            raise _Killed
+        out = self.ev(X)
+        self.ran.append(self.ev.ran)
+        return out
+
+    def state(self):
+        return self.ev.state()
+
+    def restore(self, *args, **kw):
+        self.ev.restore(*args, **kw)
+
+    def progress(self):
+        return {}
+
+
+def test_a_resumed_jax_search_finds_in_its_cache_what_the_uninterrupted_one_finds(tmp_path):
+    # The JAX evaluator's result for an episode depends at rounding level on the batch it
+    # ran in, and its cache gives the first run's: a resumed search must start with the
+    # cache of its checkpoint to run the same individuals in the same batches.
+    from vhmpc_jax.tune.episode_cache import EpisodeCache
+    from vhmpc_jax.tune.evaluate import JaxEvaluator
+
+    cfg = _cfg(solver="jax", generations=4, seed=5)
+    ev = JaxEvaluator(cfg, cfg.population)
+    full = _Dies(ev)
+    ref = run_search(cfg, tmp_path / "full", resume=False, progress=False, evaluator=full)
+    # killed during generation 2's evaluation; the new process's evaluator starts with an
+    # empty cache (the compiled pool holds no state, so this one's serves again)
+    ev.cache, ev.ran = EpisodeCache(cfg.scenarios, cfg.robot), 0
+    with pytest.raises(_Killed):
+        run_search(cfg, tmp_path / "cut", resume=False, progress=False, evaluator=_Dies(ev, at=2))
+    assert ev.ran == full.ran[1]
+    ev.cache, ev.ran = EpisodeCache(cfg.scenarios, cfg.robot), 0
+    again = _Dies(ev)
+    got = run_search(cfg, tmp_path / "cut", resume=True, progress=False, evaluator=again)
+    # the same individuals run (not those found in generations 0 and 1 again) ...
+    assert np.diff([0, *again.ran]).tolist() == np.diff(full.ran[1:]).tolist()
+    assert full.ran[-1] - full.ran[1] < 3 * cfg.population  # some of them were found
+    # ... and the same evaluations, front and hypervolume as the uninterrupted run
+    assert np.array_equal(got.history, ref.history, equal_nan=True)
+    assert np.array_equal(got.pop_F, ref.pop_F) and np.array_equal(got.hypervolume, ref.hypervolume)

@@ -87,6 +87,14 @@ class Evaluator:
     def progress(self) -> dict:
         return {}
 
+    def state(self) -> tuple[dict, dict] | None:
+        """What a checkpoint must keep for a resumed search to evaluate as this one does:
+        (arrays, JSON-able data), or None where nothing (the default)."""
+        return None
+
+    def restore(self, arrays: dict, data: dict, where: str) -> None:
+        """Take back a :meth:`state` from the checkpoint at ``where``."""
+
     def close(self) -> None:
         pass
 
@@ -155,6 +163,14 @@ class JaxEvaluator(Evaluator):
                 eps.append(ep.summary)
             summaries.append(eps)
         return summaries
+
+    def state(self) -> tuple[dict, dict] | None:
+        """The episode cache (a resumed search must find what this one would)."""
+        return None if self.cache is None else self.cache.state()
+
+    def restore(self, arrays: dict, data: dict, where: str) -> None:
+        if self.cache is not None:
+            self.cache.restore(arrays, data, where)
 
     def progress(self) -> dict:
         """The share of episodes found in the cache so far (for the progress bar)."""

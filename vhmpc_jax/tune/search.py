@@ -15,9 +15,10 @@ shrink an offspring set; the evaluator pads it to P, so the batch shape never ch
 
 Every generation is checkpointed with orbax-checkpoint after its evaluation: the
 surviving population (x, F, rank, crowding), every evaluation so far, the hypervolume
-history, the generator's state, the generation and the configuration's hash. Resuming
-restores exactly that state, so a run killed at any point and resumed evaluates the same
-individuals and ends with the same front as an uninterrupted run with the same seed.
+history, the generator's state, the generation, the configuration's hash and the
+evaluator's own state (the JAX evaluator's episode cache). Resuming restores exactly
+that state, so a run killed at any point and resumed evaluates the same individuals and
+ends with the same front as an uninterrupted run with the same seed.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ class State:
     rng_state: dict | None = None
     digest: str = ""
     eval_s: float = 0.0  # evaluation wall time over the whole run (all sessions)
+    # the evaluator's own state (Evaluator.state: the JAX evaluator's episode cache)
+    evaluator: tuple[dict, dict] | None = None
 
 
 def pymoo_problem(cfg: TuneConfig):
@@ -134,6 +137,8 @@ class Checkpoints:
             rng_state=m["rng_state"],
             digest=m["digest"],
             eval_s=float(m["eval_s"]),
+            # checkpoints written before the evaluator's state was kept have none
+            evaluator=(a.get("evaluator", {}), m["evaluator"]) if "evaluator" in m else None,
         )
 
     def save(self, st: State) -> None:
@@ -153,6 +158,10 @@ class Checkpoints:
             "eval_s": st.eval_s,
             "columns": list(COLUMNS),
         }
+        if st.evaluator is not None:
+            meta["evaluator"] = st.evaluator[1]
+            if st.evaluator[0]:  # orbax saves no empty tree
+                arrays["evaluator"] = st.evaluator[0]
         self.manager.save(
             st.generation,
             args=ocp.args.Composite(arrays=ocp.args.StandardSave(arrays), meta=ocp.args.JsonSave(meta)),
@@ -235,6 +244,8 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
     own = evaluator is None
     if own:
         evaluator = make_evaluator(cfg, cfg.population)
+    if st.evaluator is not None:
+        evaluator.restore(*st.evaluator, where=str(out / CHECKPOINTS / str(st.generation)))
     bar = tqdm(
         total=cfg.generations + 1,
         initial=st.generation + 1,
@@ -263,6 +274,7 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
             # numpy's own dict; PCG64's 128-bit integers survive JSON as Python ints
             st.rng_state = alg.random_state.bit_generator.state
             st.generation, st.eval_s = g, st.eval_s + dt
+            st.evaluator = evaluator.state()
             ckpt.save(st)
             write_evaluations(st, out)
             bar.update(1)
