@@ -3,6 +3,8 @@ horizon choices was run, and then it is that episode."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -70,12 +72,12 @@ def saved(train, robot, tmp_path_factory):
     ckpt.close()
     restored = EpisodeCache([train], robot)
     restored.restore(*restored_state.evaluator)
-    return cache, restored
+    return cache, restored, (restored.hits, restored.misses)
 
 
 def test_a_restored_cache_keeps_its_counters_and_every_whole_summary(saved, robot):
-    cache, restored = saved
-    assert (restored.hits, restored.misses) == (cache.hits, cache.misses) == (0, 4)
+    cache, restored, counters = saved
+    assert counters == (0, 4)  # the saved cache's when it was saved
     for threshold, large in [(0.3, 2), (0.9 + 1e-6, 16), (1.5, 8), (2.5, 20)]:
         r = robot.with_rule(threshold, large).horizon_rule
         want, got = cache.find(0, r), restored.find(0, r)
@@ -86,14 +88,14 @@ def test_a_restored_cache_keeps_its_counters_and_every_whole_summary(saved, robo
 @settings(max_examples=100, deadline=None)
 @given(threshold=st.floats(0.2, 3.0), large=st.integers(2, 20))
 def test_a_restored_cache_finds_a_drawn_rule_exactly_when_the_saved_one_does(threshold, large, saved, robot):
-    cache, restored = saved
+    cache, restored, _ = saved
     r = robot.with_rule(threshold, large).horizon_rule
     want, got = cache.find(0, r), restored.find(0, r)
     assert got == want  # both None, or the same summary
 
 
 def test_a_cache_entry_that_is_not_a_trie_of_the_configuration_is_refused(saved, train, robot):
-    cache, _ = saved
+    cache, _, _ = saved
     arrays, data = cache.state()
     bad = {"s0": {**arrays["s0"], "nodes": arrays["s0"]["nodes"][:, :2]}}
     with pytest.raises(ConfigError, match=r"ckpt/7: episode cache entry 's0'"):
@@ -107,3 +109,26 @@ def test_a_cache_entry_that_is_not_a_trie_of_the_configuration_is_refused(saved,
     with pytest.raises(ConfigError):  # a refused restore leaves the cache as it was
         kept.restore(bad, data, "c")
     assert kept.find(0, robot.with_rule(0.3, 2).horizon_rule) is not None
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rules=st.lists(
+        st.tuples(st.floats(0.2, 3.0), st.integers(2, 20), st.sampled_from(["max", "last"])),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_rules_walked_together_find_what_each_finds_alone(rules, saved, robot):
+    # find_all walks the rules down the trie together, leaving at different depths.
+    cache, _, _ = saved
+    rs = [dataclasses.replace(robot.with_rule(t, n).horizon_rule, multi_obstacle=m) for t, n, m in rules]
+    hits, misses = cache.hits, cache.misses
+    alone = [cache.find(0, r) for r in rs]
+    assert cache.hits - hits == sum(a is not None for a in alone)
+    hits, misses = cache.hits, cache.misses
+    assert cache.find_all(0, rs) == alone
+    assert (cache.hits - hits, cache.misses - misses) == (
+        sum(a is not None for a in alone),
+        sum(a is None for a in alone),
+    )

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vhmpc_jax.config import HorizonRule
-from vhmpc_jax.horizon import Plan, expanded_horizon, resize, select_horizon, shift, warm_start
+from vhmpc_jax.horizon import Plan, algorithm1, expanded_horizon, resize, select_horizon, shift, warm_start
 
 RULE = HorizonRule()  # the paper's: 0.9 m and N = 16 at the √2 m training square
 SQ = math.sqrt(2.0)  # training square's size
@@ -65,6 +65,29 @@ def test_several_triggered_obstacles_max_or_last():
     last = HorizonRule(multi_obstacle="last")
     assert sel(dist, prev, sizes, rule=last) == 12  # the released code: last checked wins
     assert sel([0.5, 0.3], [0.6, 0.2], sizes, rule=last) == 13  # the circle recedes
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    rows=st.integers(1, 6),
+    C=st.integers(0, 3),
+    last=st.booleans(),
+    seed=st.integers(0, 10_000),
+)
+def test_algorithm1_over_rows_is_algorithm1_row_by_row(rows, C, last, seed):
+    # The episode cache walks many rules at once: leading axes are independent problems,
+    # each with its own k and largeHorizon (shape (rows, 1)).
+    rng = np.random.default_rng(seed)
+    dist, prev = rng.uniform(-0.5, 3.0, (rows, C)), rng.uniform(-0.5, 3.0, (rows, C))
+    prev[rng.random((rows, C)) < 0.2] = -np.inf  # some first steps
+    sizes, valid = rng.uniform(0.1, 3.0, C), rng.random(C) < 0.8
+    k, big = rng.uniform(0.1, 2.0, (rows, 1)), rng.uniform(1.0, 15.0, (rows, 1))
+    together = algorithm1(np, dist, prev, sizes, valid, k, big, 2, 20, last=last)
+    one = [
+        int(algorithm1(np, dist[i], prev[i], sizes, valid, k[i, 0], big[i, 0], 2, 20, last=last))
+        for i in range(rows)
+    ]
+    assert together.shape == (rows,) and together.tolist() == one
 
 
 def _plan(n, seed=0):

@@ -58,20 +58,22 @@ def algorithm1(xp, dist, prev_dist, sizes, valid, k, large_per_size, n_min, n_ma
     """Algorithm 1 on arrays (one definition for NumPy and JAX): the horizon for this step.
 
     ``dist``, ``prev_dist``, ``sizes`` and ``valid`` have one entry per obstacle slot
-    (``valid`` False for padding). At the first step pass ``prev_dist = -inf``: nothing is
-    approaching. ``k`` and ``large_per_size`` may be traced; ``last`` (static) picks the
-    released code's rule (last triggered obstacle wins) instead of the largest horizon.
+    (``valid`` False for padding) along their last axis; leading axes (broadcast, with
+    ``k`` and ``large_per_size`` of shape (..., 1)) are independent problems. At the
+    first step pass ``prev_dist = -inf``: nothing is approaching. ``k`` and
+    ``large_per_size`` may be traced; ``last`` (static) picks the released code's rule
+    (last triggered obstacle wins) instead of the largest horizon.
     """
     if dist.shape[-1] == 0:
-        return xp.asarray(n_min, dtype=xp.int32)
+        return xp.full(dist.shape[:-1], n_min, dtype=xp.int32)
     triggered = valid & (dist <= k * sizes) & (dist < prev_dist)
-    n_j = expanded_horizons(xp, large_per_size, sizes, n_min, n_max)
+    n_j = xp.broadcast_to(expanded_horizons(xp, large_per_size, sizes, n_min, n_max), triggered.shape)
     if last:
-        idx = xp.max(xp.where(triggered, xp.arange(dist.shape[-1]), -1))
-        chosen = n_j[xp.maximum(idx, 0)]
+        idx = xp.max(xp.where(triggered, xp.arange(dist.shape[-1]), -1), axis=-1)
+        chosen = xp.take_along_axis(n_j, xp.maximum(idx, 0)[..., None], axis=-1)[..., 0]
     else:
-        chosen = xp.max(xp.where(triggered, n_j, n_min))
-    return xp.where(xp.any(triggered), chosen, n_min).astype(xp.int32)
+        chosen = xp.max(xp.where(triggered, n_j, n_min), axis=-1)
+    return xp.where(xp.any(triggered, axis=-1), chosen, n_min).astype(xp.int32)
 
 
 def select_horizon(

@@ -13,7 +13,7 @@ generation does (the tree evaluator reads 90 % of its steps from earlier generat
 An :class:`EpisodeCache` keeps, per scenario, a trie of the episodes run so far: a node
 per prefix with d_k, its children by horizon, and the episode's summary where an episode
 ends there. Looking an individual up walks the trie applying its rule
-(:func:`vhmpc_jax.horizon.select_horizon`, the reference loop's Algorithm 1) to each
+(:func:`vhmpc_jax.horizon.algorithm1`, the reference loop's Algorithm 1) to each
 node's d_k and d_{k−1}; it is found when the walk reaches an end, else it must run. The
 summary does not depend on the rule, so a found individual gets exactly the summary its
 own run would give, up to one thing: d_k is recomputed here from the recorded state with
@@ -29,10 +29,12 @@ result for an episode depends, at rounding level, on the batch it ran in).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from vhmpc_jax.config import ConfigError, HorizonRule, RobotConfig, Scenario
-from vhmpc_jax.horizon import select_horizon
+from vhmpc_jax.horizon import algorithm1
 from vhmpc_jax.obstacles import distances
 
 
@@ -89,7 +91,7 @@ class _Table:
 class EpisodeCache:
     """Finished episodes of each scenario of a tuner configuration, by horizon choices.
     The distances and Algorithm 1 are the reference loop's (``obstacles.distances``,
-    ``horizon.select_horizon``)."""
+    ``horizon.algorithm1``, which ``horizon.select_horizon`` calls)."""
 
     def __init__(self, scenarios: tuple[Scenario, ...] | list[Scenario], robot: RobotConfig):
         self.scenarios = list(scenarios)
@@ -106,15 +108,41 @@ class EpisodeCache:
     def find(self, j: int, rule: HorizonRule) -> dict | None:
         """The summary of the episode that ``rule`` runs in scenario j, if it was run (counted
         in ``hits`` / ``misses``)."""
-        node, prev = self._roots[j], None
-        while node is not None and node.end is None:
-            n = select_horizon(rule, node.dist, prev, self._sizes[j], self.n_min, self.n_max)
-            prev, node = node.dist, node.kids.get(n)
-        if node is None:
-            self.misses += 1
-            return None
-        self.hits += 1
-        return node.end
+        return self.find_all(j, [rule])[0]
+
+    def find_all(self, j: int, rules: Sequence[HorizonRule]) -> list[dict | None]:
+        """:meth:`find` for each of ``rules``, walking them down the trie together: one
+        Algorithm 1 call per depth for every rule still walking (the reference loop's
+        ``horizon.algorithm1`` over their rows), instead of one per node and rule."""
+        out: list[dict | None] = [None] * len(rules)
+        root, C = self._roots[j], len(self._sizes[j])
+        walking = list(range(len(rules))) if root is not None else []
+        node = [root] * len(rules)
+        prev = np.full((len(rules), C), -np.inf)  # nothing is approaching at the first step
+        k = np.array([[r.k] for r in rules], float).reshape(-1, 1)
+        big = np.array([[r.large_per_size] for r in rules], float).reshape(-1, 1)
+        sizes, valid = np.asarray(self._sizes[j], float), np.ones(C, bool)
+        for last in {r.multi_obstacle == "last" for r in rules}:
+            group = [i for i in walking if (rules[i].multi_obstacle == "last") == last]
+            while group:
+                ended = [i for i in group if node[i].end is not None]
+                for i in ended:
+                    out[i] = node[i].end
+                group = [i for i in group if node[i].end is None]
+                if not group:
+                    break
+                dist = np.array([node[i].dist for i in group], float).reshape(len(group), C)
+                n = algorithm1(
+                    np, dist, prev[group], sizes, valid, k[group], big[group], self.n_min, self.n_max, last
+                )
+                prev[group] = dist
+                for i, ni in zip(group, n.tolist(), strict=True):
+                    node[i] = node[i].kids.get(ni)
+                group = [i for i in group if node[i] is not None]
+        found = sum(o is not None for o in out)
+        self.hits += found
+        self.misses += len(rules) - found
+        return out
 
     def add(self, j: int, states: np.ndarray, horizons: np.ndarray, summary: dict) -> None:
         """Record an episode of scenario j: its states (k, 3) and horizons (k,) at its

@@ -134,7 +134,8 @@ class JaxEvaluator(Evaluator):
         rules = [rule(self.cfg.robot, x).horizon_rule for x in X]
         found: list[list[dict | None]] = [[None] * S for _ in range(P)]
         if self.cache is not None:
-            found = [[self.cache.find(j, r) for j in range(S)] for r in rules]
+            by_scenario = [self.cache.find_all(j, rules) for j in range(S)]
+            found = [[by_scenario[j][i] for j in range(S)] for i in range(P)]
         run = [i for i in range(P) if any(f is None for f in found[i])]
         if run:
             for i, eps in zip(run, self._run(X[run], [rules[i] for i in run]), strict=True):
