@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from experiments.common import EVAL_SPECS, PATH_METRICS, SCENARIOS, machine, metrics_table, run_jobs
+from vhmpc_jax import compile_cache
 from vhmpc_jax.config import load_scenario
 from vhmpc_jax.io.plots import plot_horizon, plot_paths
 from vhmpc_jax.io.results import write_json
@@ -44,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-grid", action="store_true", help="skip the grid over the decision space")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
     out = Path(args.out)
     # shown relative to the working directory when it lies below it (REPORT.md, selected.json)
     rel = os.path.relpath(args.config)

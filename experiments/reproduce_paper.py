@@ -18,6 +18,7 @@ from pathlib import Path
 from experiments import fig1, fig4_5, fig6_7_table1, fig10
 from experiments.common import machine, markdown_table, metrics_table, parser
 from experiments.paper_numbers import CLAIMS, TABLE1
+from vhmpc_jax import compile_cache
 from vhmpc_jax.io.results import read_run
 from vhmpc_jax.metrics import hausdorff
 
@@ -201,6 +202,7 @@ def main(argv=None) -> int:
         help="take Table 1 from OUT/table1/table1.json of an earlier run instead of re-running it",
     )
     args = ap.parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
     out = Path(args.out)
     t0 = time.time()
     print("Fig. 1 ...", flush=True)

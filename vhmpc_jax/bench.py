@@ -6,9 +6,11 @@ Training scenario, fixed plant mode, Algorithm 1 over a tuner-like population: t
 evaluator (a batch of that many episodes through the pool of lanes of
 :mod:`vhmpc_jax.loop.pool`, over every device, on a CPU one per core; the episodes share
 the steps their horizon choices have in common unless ``--no-share``) is compiled once
-(timed: ``compile_s``) and then run ``--repeats`` times (best time kept), and so is the
-lockstep batch (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step
-together) for comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
+(timed: ``compile_s``, always cold: the persistent compilation cache of
+:mod:`vhmpc_jax.compile_cache` is off for the bench's run) and then run ``--repeats``
+times (best time kept), and so is the lockstep batch
+(:func:`vhmpc_jax.loop.batched.sharded`: every member's control step together) for
+comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
 individuals one after another in the same process.
 Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``,
 ``ratio_vs_ipopt`` (best batch over IPOPT), ``compile_s``, ``peak_rss_mb``,
@@ -29,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vhmpc_jax import flops
+from vhmpc_jax import compile_cache, flops
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
@@ -140,6 +142,12 @@ def main(argv: list[str] | None = None) -> int:
         overrides = solver_options(args.solver_option)
     except ValueError as e:
         ap.error(str(e))
+    with compile_cache.disabled():  # compile_s is the cold compilation's, whatever is on disk
+        return _bench(args, overrides)
+
+
+def _bench(args, overrides: dict) -> int:
+    """The measurements of :func:`main`, from its parsed arguments."""
     batches = [int(b) for b in args.batches.split(",")]
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vhmpc_jax import compile_cache
 from vhmpc_jax.bench import draw_population, solver_options
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.horizon import warm_start
@@ -269,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         help="a jaxmpc.Options field for every JAX solve (repeatable), e.g. tol=1e-8",
     )
     args = ap.parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
     try:
         overrides = solver_options(args.solver_option)
     except ValueError as e:

@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from vhmpc_jax import compile_cache
 from vhmpc_jax.config import ConfigError, check_compatible, load_robot, load_scenario
 
 
@@ -71,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
     try:
         scenario = load_scenario(args.scenario)
         robot = load_robot(args.robot)

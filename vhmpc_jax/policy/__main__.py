@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from vhmpc_jax import compile_cache
 from vhmpc_jax.config import ConfigError
 
 
@@ -31,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stop-after", type=int, help=argparse.SUPPRESS)  # tests: end early, as a kill would
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
 
     import dataclasses
 

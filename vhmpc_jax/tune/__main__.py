@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from vhmpc_jax import compile_cache
 from vhmpc_jax.config import ConfigError
 
 
@@ -34,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-validate", action="store_true", help="skip the IPOPT re-evaluation")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    compile_cache.enable()  # a later run of the same programs reads them from disk
 
     from vhmpc_jax.tune.config import load_tune_config
     from vhmpc_jax.tune.report import grid_search, write_outputs
