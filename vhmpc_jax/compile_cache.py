@@ -13,10 +13,13 @@ serve code built for another one (XLA would refuse it and recompile):
   a path replaces the default base directory;
 - else ``$XDG_CACHE_HOME/vhmpc_jax/xla/<machine>`` (``~/.cache`` without XDG_CACHE_HOME).
 
-Only programs that took at least :data:`MIN_COMPILE_S` to compile are written, and JAX
-evicts the least recently used entries beyond :data:`MAX_BYTES`. The cache is code that
-the process runs: like JAX's, it must not be writable by anyone untrusted. The bench
-measures cold compilation and turns the cache off for its own run (:func:`disabled`).
+Only programs that took at least :data:`MIN_COMPILE_S` to compile are written (about
+1 MB each). The cache is not bounded (JAX's default): bounding it makes JAX keep access
+times beside the entries, and processes sharing a directory (the test suite's workers)
+then race on them (JAX warns of entries it could not write); delete the directory to
+reclaim its space. The cache is code that the process runs: like JAX's, it must not be
+writable by anyone untrusted. The bench measures cold compilation and turns the cache
+off for its own run (:func:`disabled`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ from pathlib import Path
 
 ENV = "VHMPC_COMPILE_CACHE"
 MIN_COMPILE_S = 1.0
-MAX_BYTES = 2 * 1024**3
 OFF = {"0", "off", "false", "no"}
 
 
@@ -80,7 +82,6 @@ def enable() -> Path | None:
     settings = {
         "JAX_COMPILATION_CACHE_DIR": str(d),
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": str(MIN_COMPILE_S),
-        "JAX_COMPILATION_CACHE_MAX_SIZE": str(MAX_BYTES),
     }
     for k, v in settings.items():
         os.environ.setdefault(k, v)  # read by JAX when it is imported (here or in a child)
@@ -92,7 +93,6 @@ def enable() -> Path | None:
             "jax_persistent_cache_min_compile_time_secs",
             float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
         )
-        jax.config.update("jax_compilation_cache_max_size", int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
     return d
 
 
