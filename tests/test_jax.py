@@ -648,10 +648,16 @@ def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot)
     # under the previous command meanwhile, the warm start is not shifted. The reference
     # on the same modelled clock must give the same run (tolerances: the fixed-mode
     # closed-loop ones, 5 cm and 5 % in time; the two solvers agree to ~1e-8 per solve).
+    # The training box from 1.6 m before it to a goal 1.5 m past it: both horizons in
+    # use (about half the solves each), a third of the whole scenario's 10,000 solves.
+    import dataclasses
+
     from vhmpc_jax.loop.reference import timing_model
 
-    (jx,) = batched.run_scenarios(robot, [(train, None, False)], mode="realtime")
-    ref = run_episode(train, robot, ControllerSpec(None, mode="realtime"), clock=timing_model())
+    sc = dataclasses.replace(train.with_start((2.0, 4.0, 0.3)), goal=(5.0, 5.2, 0.0))
+    (jx,) = batched.run_scenarios(robot, [(sc, None, False)], mode="realtime")
+    ref = run_episode(sc, robot, ControllerSpec(None, mode="realtime"), clock=timing_model())
+    assert 0.3 < np.mean(np.asarray(ref.horizon) == robot.horizon_min) < 0.7
     assert jx.summary["mode"] == "realtime" and jx.reached_goal and ref.reached_goal
     assert hausdorff(jx.points, ref.points) <= 0.05
     assert jx.t_final == pytest.approx(ref.t_final, rel=0.05)
@@ -767,9 +773,9 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
         q = p._replace(start=p.start.at[1].set(y0))
         return batched.safe_fun(batched.episode(robot, st_, q), q, obj.c2, obj.c3)
 
-    value, grad = jax.jit(jax.value_and_grad(f))(4.3)
-    fj = jax.jit(f)
-    h = 1e-5
-    fd = (fj(4.3 + h) - fj(4.3 - h)) / (2 * h)
+    vg = jax.jit(jax.value_and_grad(f))
+    value, grad = vg(4.3)
+    h = 1e-5  # the differences from the same program's values: one compilation
+    fd = (vg(4.3 + h)[0] - vg(4.3 - h)[0]) / (2 * h)
     assert np.isfinite(float(grad)) and float(value) > 0
     assert float(grad) == pytest.approx(float(fd), rel=1e-4)

@@ -72,6 +72,12 @@ def mlp_sim(small):
     return Simulator(small)
 
 
+def _loss(sim: Simulator, theta, P, scales, weight: float = 0.5) -> float:
+    """The relaxed loss from the program training runs (value and gradient): one
+    compilation serves the gradients, the differences and the saved iterate's check."""
+    return float(sim.value_and_grad(theta, P, weight, scales)[0][0])
+
+
 def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small):
     # The relaxed Algorithm 1 at the robot file's parameters against the hard loop
     # (Algorithm 1 itself, no policy). Tolerance: at τ = 1e-3 the trigger's sigmoids are
@@ -115,9 +121,7 @@ def test_gradient_agrees_with_finite_differences(small, mlp_sim):
         ad = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(d), strict=True))
         plus = jax.tree.map(lambda a, b: a + h * b, th, d)
         minus = jax.tree.map(lambda a, b: a - h * b, th, d)
-        fd = (
-            float(mlp_sim.loss(plus, P, 0.5, scales)[0]) - float(mlp_sim.loss(minus, P, 0.5, scales)[0])
-        ) / (2 * h)
+        fd = (_loss(mlp_sim, plus, P, scales) - _loss(mlp_sim, minus, P, scales)) / (2 * h)
         assert abs(fd - ad) <= 5e-3 * abs(ad) + 1e-8, (fd, ad)
         assert abs(ad) > 1e-6
 
@@ -129,13 +133,10 @@ def test_short_training_lowers_the_objective_and_saved_policies_restore(small, m
     spec, theta, info = load_policy(tmp_path / "run" / "policies" / "w0", small.robot)
     assert spec == mlp_sim.spec and info["weight"] == 0.5
     scales = jnp.asarray(rec["scales"])
-    before = float(mlp_sim.loss(mlp_sim.initial(), P, 0.5, scales)[0])
-    after = float(mlp_sim.loss(theta, P, 0.5, scales)[0])
+    before, after = _loss(mlp_sim, mlp_sim.initial(), P, scales), _loss(mlp_sim, theta, P, scales)
     assert after < before, (before, after)
-    # the best iterate is what was saved (to 1e-6: the loss's own compilation and the
-    # gradient's fuse differently, and 150 steps of closed loop amplify the last digits
-    # to ~1e-8)
-    assert after == pytest.approx(info["training_loss"], rel=1e-6)
+    # the best iterate is what was saved: the program training ran gives its recorded loss
+    assert after == info["training_loss"]
     assert (tmp_path / "run" / "loss.png").stat().st_size > 0
     # save → restore → the same hard horizons, step for step
     save_policy(tmp_path / "copy", spec, theta, {"weight": 0.5})

@@ -317,7 +317,9 @@ def train(
         opt_state = jax.tree.map(jnp.asarray, state["opt_state"])
         history = np.asarray(state["history"])
     else:
-        rtf0, safe0, _, _ = sim.objectives(theta0, P)
+        # The scales from the aux of the program the steps run (the objectives do not depend
+        # on them): training compiles one closed loop, not a second for the objectives alone.
+        (_, (rtf0, safe0, _, _)), _ = sim.value_and_grad(theta0, P, cfg.weights[0], jnp.ones(2))
         scales = np.array([float(jnp.mean(rtf0)), float(jnp.mean(safe0))])
         done, thetas, opt_state, history = 0, [theta0] * W, opt.init(theta0), target["history"]
         best, best_loss = [theta0] * W, np.full(W, np.inf)
