@@ -16,6 +16,22 @@ from vhmpc_jax.tune.episode_cache import EpisodeCache
 from vhmpc_jax.tune.search import COLUMNS, Checkpoints, State
 
 
+@pytest.fixture(scope="module")
+def episode(train, robot):
+    """The IPOPT episode of the training scenario under a rule (threshold, largeHorizon),
+    run once per rule for the module (in the fixed mode an episode is a function of its
+    rule; the drawn lists repeat rules)."""
+    runs: dict[tuple[float, int], object] = {}
+
+    def get(threshold: float, large: int):
+        if (threshold, large) not in runs:
+            r = robot.with_rule(threshold, large)
+            runs[threshold, large] = run_episode(train, r, ControllerSpec(None))
+        return runs[threshold, large]
+
+    return get
+
+
 @settings(max_examples=10, deadline=None)
 @given(
     rules=st.lists(
@@ -24,7 +40,7 @@ from vhmpc_jax.tune.search import COLUMNS, Checkpoints, State
         max_size=6,
     )
 )
-def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, train, robot):
+def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, train, robot, episode):
     # IPOPT episodes (deterministic for a horizon sequence, and the same distances and
     # Algorithm 1 the cache applies) of drawn rules, looked up before each is added:
     # a found summary must be one with the rule's own horizons (and then its whole
@@ -40,7 +56,7 @@ def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, t
     run: list[dict] = []
     for threshold, large in rules:
         r = robot.with_rule(threshold, large)
-        ep = run_episode(train, r, ControllerSpec(None))
+        ep = episode(threshold, large)
         got = cache.find(0, r.horizon_rule)
         if got is None:
             assert all(s["horizons"] != ep.summary["horizons"] for s in run)
@@ -52,13 +68,13 @@ def test_an_episode_is_found_exactly_when_one_with_its_horizons_was_run(rules, t
 
 
 @pytest.fixture(scope="module")
-def saved(train, robot, tmp_path_factory):
+def saved(train, robot, episode, tmp_path_factory):
     """A cache of IPOPT episodes of a few rules (each looked up before it is added), and
     the same cache saved in the tuner's orbax checkpoint and restored into a new cache."""
     cache = EpisodeCache([train], robot)
     for threshold, large in [(0.3, 2), (0.9, 16), (1.5, 8), (2.5, 20)]:
         r = robot.with_rule(threshold, large)
-        ep = run_episode(train, r, ControllerSpec(None))
+        ep = episode(threshold, large)
         assert cache.find(0, r.horizon_rule) is None
         cache.add(0, ep.x, ep.horizon, ep.summary)
     out = tmp_path_factory.mktemp("ckpt")
