@@ -25,7 +25,7 @@ tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
 ## The default test suite (slow tests excluded), one worker per core up to 4 (pytest-xdist):
-## about 8 min on 2 cores. A plain `pytest` runs it in one process.
+## 11 to 14 min on the 2-core development machine (the README's Tests section). A plain `pytest` runs it in one process.
 test: $(STAMP)
 	$(PY) -m pytest -n auto --maxprocesses 4
 
