@@ -94,3 +94,66 @@ def test_bad_arguments_are_refused_by_name_before_anything_runs(tmp_path, capsys
     assert e.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def _without_casadi(tmp_path):
+    """An environment whose Python cannot import CasADi (as the GPU machine's image): a
+    package of that name ahead of site-packages that refuses to load."""
+    import os
+
+    shadow = tmp_path / "shadow" / "casadi"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text('raise ImportError("CasADi is not installed here (test)")\n')
+    return {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(shadow.parent), os.environ.get("PYTHONPATH", "")]),
+    }
+
+
+def test_the_bench_and_the_jax_evaluator_import_without_casadi(tmp_path):
+    # The accelerator run (experiments/accelerator_bench.sh) is made where CasADi is not
+    # installed: the bench, the pool and the fixed mode's static settings must not need it,
+    # while the IPOPT reference does (the check that the shadow works).
+    import subprocess
+    import sys
+
+    code = (
+        "import vhmpc_jax.bench, vhmpc_jax.loop.pool\n"
+        "from vhmpc_jax.config import load_robot\n"
+        "from vhmpc_jax.loop import batched\n"
+        "print(batched.static_for(load_robot(), 30.0, 'fixed').steps)\n"
+        "try:\n    import vhmpc_jax.loop.reference\nexcept ImportError as e:\n    print('reference:', e)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=_without_casadi(tmp_path), capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split("\n")[:2] == ["300", "reference: CasADi is not installed here (test)"], (
+        proc.stdout
+    )
+
+
+@pytest.mark.slow  # a cold compilation of the pool (the bench turns the compilation cache off): ~1 min
+def test_accelerator_script_runs_the_jax_bench_without_casadi(tmp_path):
+    # experiments/accelerator_bench.sh on this CPU (ALLOW_CPU=1), batch 4: bench.json with
+    # the JAX rate and no IPOPT figures, and the batch's line in batches.jsonl.
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "out"
+    env = _without_casadi(tmp_path) | {
+        "OUT": str(out), "BATCHES": "4", "ALLOW_CPU": "1", "PYTHON": sys.executable, "LIMIT_S": "600"
+    }  # fmt: skip
+    proc = subprocess.run(["bash", str(root / "experiments" / "accelerator_bench.sh")], env=env,
+                          capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    bench = json.loads((out / "bench.json").read_text())
+    assert bench["ipopt_episodes_per_s"] is None and bench["ratio_vs_ipopt"] is None
+    assert set(bench["episodes_per_s"]) == {"4"} and bench["episodes_per_s"]["4"] > 0
+    assert bench["lockstep_episodes_per_s"] == {}
+    lines = [json.loads(s) for s in (out / "batches.jsonl").read_text().splitlines()]
+    assert [r["batch"] for r in lines] == [4] and lines[0]["episodes_per_s"] == bench["episodes_per_s"]["4"]
+    assert "no accelerator" not in (out / "versions.txt").read_text()

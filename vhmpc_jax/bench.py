@@ -11,18 +11,23 @@ the steps their horizon choices have in common unless ``--no-share``) is compile
 times (best time kept), and so is the lockstep batch
 (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step together) for
 comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
-individuals one after another in the same process.
+individuals one after another in the same process (``0``: none, and then the bench needs
+no CasADi: the accelerator run, on a machine where it is not installed, reports
+episodes/s alone).
 Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``,
 ``ratio_vs_ipopt`` (best batch over IPOPT), ``compile_s``, ``peak_rss_mb``,
 ``projected_search_s`` (10,050 evaluations at the best rate), ``flops_per_episode``
 (counted on the jaxpr with loop trip counts: :mod:`vhmpc_jax.flops`), the achieved
 flop rate and its fraction of the CPU's nominal float64 peak, and the machine.
+Each batch's figures are also appended to ``batches.jsonl`` as soon as they are
+measured, so that a run stopped at a time limit keeps the batches it finished.
 A benchmark, not a test: compare ratios measured in one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import time
 from pathlib import Path
@@ -36,7 +41,6 @@ from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched, pool
-from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.solvers import jaxmpc
 
 PAPER_EVALUATIONS = 10_050
@@ -104,7 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--batches", default="50,500,2000", help="comma-separated batch sizes")
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--ipopt-episodes", type=int, default=10)
+    ap.add_argument(
+        "--ipopt-episodes",
+        type=int,
+        default=10,
+        help="IPOPT episodes for its serial rate (0: none, no CasADi needed; no ratio then)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="seed of the benchmark population")
     ap.add_argument(
         "--lanes",
@@ -136,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         help="a jaxmpc.Options field for the JAX runs (repeatable), e.g. warm_box_duals=false",
     )
     args = ap.parse_args(argv)
+    if args.ipopt_episodes < 0:
+        ap.error(f"--ipopt-episodes {args.ipopt_episodes}: expected 0 or more")
     if args.share_runs is not None and args.share_runs < 1:
         ap.error(f"--share-runs {args.share_runs}: expected a positive number of runs")
     try:
@@ -157,11 +168,19 @@ def _bench(args, overrides: dict) -> int:
     biggest = max(batches)
     pop = draw_population(biggest, args.seed)
 
-    t0 = time.perf_counter()
-    for th, big in pop[: args.ipopt_episodes]:
-        run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
-    ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
-    print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
+    ipopt_rate = None
+    if args.ipopt_episodes:
+        from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
+
+        t0 = time.perf_counter()
+        for th, big in pop[: args.ipopt_episodes]:
+            run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
+        ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
+        print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "batches.jsonl"
+    partial.write_text("")
 
     st = batched.static_for(robot, train.time_limit, "fixed")
     st = st._replace(solver=st.solver._replace(**overrides))
@@ -217,6 +236,8 @@ def _bench(args, overrides: dict) -> int:
             f"lanes ran {iters[b]['pool_work_fraction']:.2f} of the episodes' iterations)",
             flush=True,
         )
+        record = {"batch": b, "episodes_per_s": rates[b], "compile_s": compile_s[b], "lanes": lanes_used[b]}
+        _append_line(partial, record | {"interior_point_iterations": iters[b]})
         if args.no_lockstep:
             continue
         # the lockstep batch (every member's control step together), for comparison
@@ -240,6 +261,7 @@ def _bench(args, overrides: dict) -> int:
             if reached.any()
             else 0,
         }
+        _append_line(partial, {"batch": b, "lockstep_episodes_per_s": lock_rates[b]})
         print(
             f"JAX lockstep batch {b}: {lock_rates[b]:.2f} episodes/s (compile {lock_compile[b]:.1f} s; "
             f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
@@ -265,7 +287,7 @@ def _bench(args, overrides: dict) -> int:
     result = {
         "episodes_per_s": rates,
         "ipopt_episodes_per_s": ipopt_rate,
-        "ratio_vs_ipopt": best_rate / ipopt_rate,
+        "ratio_vs_ipopt": best_rate / ipopt_rate if ipopt_rate else None,
         "best_batch": best_b,
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -285,17 +307,26 @@ def _bench(args, overrides: dict) -> int:
         "machine": describe(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
+        "device_kinds": [d.device_kind for d in jax.devices()],
         "scenario": train.source,
         "steps_per_episode_static": st.steps,
         "population_seed": args.seed,
     }
-    path = write_json(result, Path(args.out) / "bench.json")
+    path = write_json(result, out / "bench.json")
+    ratio = "no IPOPT run" if ipopt_rate is None else f"ratio {result['ratio_vs_ipopt']:.3g}x"
     print(
-        f"ratio {result['ratio_vs_ipopt']:.3g}x, projected 10,050-evaluation search "
+        f"{ratio}, projected 10,050-evaluation search "
         f"{result['projected_search_s']:.0f} s, {flops_episode / 1e6:.0f} MFLOP/episode, "
         f"{achieved / 1e9:.2f} GFLOP/s -> {path}"
     )
     return 0
+
+
+def _append_line(path: Path, record: dict) -> None:
+    """One JSON line (keys as strings, NumPy scalars as numbers), flushed to disk."""
+    with path.open("a") as f:
+        f.write(json.dumps(record, default=float) + "\n")
+        f.flush()
 
 
 if __name__ == "__main__":

@@ -138,8 +138,6 @@ def static_for(
     robot: RobotConfig, time_limit: float, mode: str, solver: jaxmpc.Options | None = None
 ) -> Static:
     """The static settings of episodes up to ``time_limit`` in plant ``mode`` (fixed|realtime)."""
-    from vhmpc_jax.loop.reference import timing_model
-
     solver = solver or jaxmpc.Options(n_max=robot.horizon_max)
     common = (
         robot.horizon_max,
@@ -151,6 +149,8 @@ def static_for(
     )
     if mode == "fixed":
         return Static(int(np.ceil(time_limit / robot.period - 1e-9)), *common)
+    from vhmpc_jax.loop.reference import timing_model  # (the reference imports CasADi)
+
     tm = timing_model()
     tau_min = tm.solve_time(robot.horizon_min)
     tau_max = tm.solve_time(robot.horizon_max)
