@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from vhmpc_jax import problem
@@ -156,6 +156,7 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), delta=st.floats(-5.0, 50.0))
+@example(seed=19, n=19, delta=37.56173226039553)  # indefinite, a stage pivot near zero
 def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, robot, seed, n, delta):
     # The solver's Newton step comes from a Riccati recursion over the stages: it must be
     # the solution of the condensed system (K + δI) Δu = −g, and the count of negative
@@ -181,7 +182,21 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
     want_slope = float(np.dot(np.asarray(d.grad_f), np.asarray(dU).reshape(-1)))
     scale = 1.0 + np.abs(np.asarray(d.grad_f)).max() * np.abs(dU).max()
     assert abs(float(slope) - want_slope) <= 1e-10 * scale
-    if np.min(np.abs(eig)) > 1e-6:  # away from singular: the step is K⁻¹(−∇f)
+    # The step itself where the solver takes it: from a positive definite system (an
+    # indefinite one is corrected first). On an indefinite one the recursion's 2×2 stage
+    # pivots can pass near zero while K does not (a draw with 11 negative eigenvalues:
+    # 5e-8 relative at δ = 37.5617 against 1e-14 at δ = 37.5), so there the step is not
+    # compared; every draw is also shifted to a positive definite δ and compared there.
+    lam_min = float(np.linalg.eigvalsh(np.asarray(d.hess_l)).min())
+    pd_shift = max(delta, 0.0) + max(0.0, -lam_min) + 0.1  # K + shift·I positive definite
+    for shift in (delta, pd_shift):
+        K = np.asarray(d.hess_l) + shift * np.eye(2 * N_MAX)
+        Kr, kr, neg = _riccati(Q, sm, shift)
+        if shift == pd_shift:
+            assert int(neg) == 0
+        elif int(neg) > 0 or np.linalg.eigvalsh(K).min() <= 1e-6:
+            continue
+        _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
         want = np.linalg.solve(K, -np.asarray(d.grad_f))
         assert np.allclose(np.asarray(dU).reshape(-1), want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
 
