@@ -663,7 +663,7 @@ def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot)
     # under the previous command meanwhile, the warm start is not shifted. The reference
     # on the same modelled clock must give the same run (tolerances: the fixed-mode
     # closed-loop ones, 5 cm and 5 % in time; the two solvers agree to ~1e-8 per solve).
-    # The training box from 1.6 m before it to a goal 1.5 m past it: both horizons in
+    # The training box from 1.6 m before its centre to a goal 1.7 m past it: both horizons in
     # use (about half the solves each), a third of the whole scenario's 10,000 solves.
     import dataclasses
 

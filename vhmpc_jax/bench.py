@@ -27,7 +27,6 @@ A benchmark, not a test: compare ratios measured in one run.
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import time
 from pathlib import Path
@@ -39,7 +38,7 @@ import numpy as np
 from vhmpc_jax import compile_cache, flops
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
-from vhmpc_jax.io.results import write_json
+from vhmpc_jax.io.results import append_json_line, write_json
 from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.solvers import jaxmpc
 
@@ -237,7 +236,7 @@ def _bench(args, overrides: dict) -> int:
             flush=True,
         )
         record = {"batch": b, "episodes_per_s": rates[b], "compile_s": compile_s[b], "lanes": lanes_used[b]}
-        _append_line(partial, record | {"interior_point_iterations": iters[b]})
+        append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
         if args.no_lockstep:
             continue
         # the lockstep batch (every member's control step together), for comparison
@@ -261,7 +260,7 @@ def _bench(args, overrides: dict) -> int:
             if reached.any()
             else 0,
         }
-        _append_line(partial, {"batch": b, "lockstep_episodes_per_s": lock_rates[b]})
+        append_json_line({"batch": b, "lockstep_episodes_per_s": lock_rates[b]}, partial)
         print(
             f"JAX lockstep batch {b}: {lock_rates[b]:.2f} episodes/s (compile {lock_compile[b]:.1f} s; "
             f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
@@ -320,13 +319,6 @@ def _bench(args, overrides: dict) -> int:
         f"{achieved / 1e9:.2f} GFLOP/s -> {path}"
     )
     return 0
-
-
-def _append_line(path: Path, record: dict) -> None:
-    """One JSON line (keys as strings, NumPy scalars as numbers), flushed to disk."""
-    with path.open("a") as f:
-        f.write(json.dumps(record, default=float) + "\n")
-        f.flush()
 
 
 if __name__ == "__main__":

@@ -121,3 +121,14 @@ def write_json(data: dict | list, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_clean(data), indent=2) + "\n")
     return path
+
+
+def append_json_line(data: dict, path: str | Path) -> Path:
+    """Append ``data`` as one JSON line (as :func:`write_json` cleans it) and flush it, so
+    that what a run has measured survives the run's being stopped."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as f:
+        f.write(json.dumps(_clean(data)) + "\n")
+        f.flush()
+    return path
