@@ -172,10 +172,10 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
     # a barrier-like term on every stage, as the solver adds
     extra = rng.uniform(0.0, 3.0, size=(N_MAX, 5))
     Q = sm.H + jax.vmap(jnp.diag)(jnp.asarray(extra))
-    d = jaxmpc.condense(sm._replace(H=Q))
+    d = _condense(sm._replace(H=Q))
     K = np.asarray(d.hess_l) + delta * np.eye(2 * N_MAX)
     Kr, kr, neg = _riccati(Q, sm, delta)
-    _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
+    _, dU = _lq_forward(Kr, kr, sm.A, sm.B)
     eig = np.linalg.eigvalsh(K)
     assert int(neg) == int(np.sum(eig < 0))
     slope = _slope(sm, Kr, kr)
@@ -196,13 +196,17 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
             assert int(neg) == 0
         elif int(neg) > 0 or np.linalg.eigvalsh(K).min() <= 1e-6:
             continue
-        _, dU = jaxmpc.lq_forward(Kr, kr, sm.A, sm.B)
+        _, dU = _lq_forward(Kr, kr, sm.A, sm.B)
         want = np.linalg.solve(K, -np.asarray(d.grad_f))
         assert np.allclose(np.asarray(dU).reshape(-1), want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
 
 
 _stage_model = jax.jit(jaxmpc.stage_model)
 _riccati = jax.jit(lambda Q, sm, delta: jaxmpc.riccati(sm.A, sm.B, Q, sm.gy, sm.HN, sm.gN, delta))
+# Jitted once: called eagerly, each call's scans would be traced and compiled anew
+# (128 compilations, ~30 s of the suite, over the drawn examples).
+_condense = jax.jit(jaxmpc.condense)
+_lq_forward = jax.jit(jaxmpc.lq_forward)
 
 
 @jax.jit
