@@ -408,16 +408,21 @@ def runner(robot):
     return batched.make_runner(robot, _loop_static(robot))
 
 
+def _multi_process_jobs(train, evaluation):
+    """The closed-loop tests' three paper configurations (also tests/hosts_worker.py's)."""
+    return (
+        (train, ControllerSpec(None)),
+        (evaluation, ControllerSpec(10, cbf=True)),
+        (train, ControllerSpec(2)),
+    )
+
+
 def test_closed_loop_matches_ipopt_and_batch_members_do_not_interact(runner, train, evaluation, robot):
     # Three paper configurations, among them N = 2 on the training scenario, whose robot
     # meets the box face at full speed (the solve that needs the merit weight above the
     # obstacle's dual, see jaxmpc._merit_weight); each member's result is the same in
     # another position among other neighbours.
-    jobs = (
-        (train, ControllerSpec(None)),
-        (evaluation, ControllerSpec(10, cbf=True)),
-        (train, ControllerSpec(2)),
-    )
+    jobs = _multi_process_jobs(train, evaluation)
     a, b, c = (batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs)
     abc = runner(jax.tree.map(jnp.asarray, batched.stack([a, b, c])))
     cab = runner(jax.tree.map(jnp.asarray, batched.stack([c, a, b])))
@@ -475,16 +480,83 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
     # loop's, step for step (tolerance 1e-6 m / 1e-6 in the controls: the two batch
     # differently, so their float64 rounding differs; converged solves agree far below
     # that), with the same horizons, iterations, number of solves and outcome.
-    jobs = (
-        (train, ControllerSpec(None)),
-        (evaluation, ControllerSpec(10, cbf=True)),
-        (train, ControllerSpec(2)),
-    )
+    jobs = _multi_process_jobs(train, evaluation)
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
     order = [0, 1, 2, 2, 0, 1]
     got = pool_runner(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])))
     _assert_same_episodes(got, ref, enumerate(order))
+
+
+def _run_processes(kind: str, out, count: int = 2) -> list[dict]:
+    """tests/hosts_worker.py in ``count`` real processes of one jax.distributed run
+    (loopback, one CPU device each); the result each process got."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    with socket.socket() as s:  # a free port for the coordinator
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    worker = Path(__file__).resolve().parent / "hosts_worker.py"
+    procs = []
+    for i in range(count):
+        env = os.environ | {
+            "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+            "JAX_NUM_PROCESSES": str(count),
+            "JAX_PROCESS_ID": str(i),
+            "VHMPC_CPU_DEVICES": "1",
+        }
+        env.pop("XLA_FLAGS", None)
+        cmd = [sys.executable, str(worker), str(out), kind]
+        procs.append(
+            subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        )
+    try:
+        logs = [p.communicate(timeout=400)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    for p, log in zip(procs, logs, strict=True):
+        assert p.returncode == 0, log[-3000:]
+    return [dict(np.load(out / f"{kind}-{i}.npz")) for i in range(count)]
+
+
+def _assert_multi_process_run(results, ref):
+    """Every process of the run got the whole batch, the same, equal to the one-process
+    run's (_assert_same_episodes: the devices' blocks differ in size when this process
+    has another number of devices, so the rounding may); a batch that differs on one
+    process was refused on every process, by name."""
+    for r in results:
+        assert r["devices"].tolist() == [len(results), 1]
+        assert "processes [1] hold another batch than process 0" in str(r["refused"]), str(r["refused"])
+        for field in batched.Trace._fields:
+            assert np.array_equal(r[field], results[0][field]), field
+    got = batched.Trace(**{f: results[0][f] for f in batched.Trace._fields})
+    _assert_same_episodes(got, ref, [(i, i) for i in range(3)], iterations_apart=2)
+
+
+def test_batched_loop_runs_over_the_devices_of_several_processes(runner, train, evaluation, robot, tmp_path):
+    # jax.distributed, two processes on loopback (Gloo collectives): each passes the same
+    # batch and gets every episode back (vhmpc_jax.hosts).
+    eps = [
+        batched.episode_params(s, robot, sp.horizon, sp.cbf, CAP)
+        for s, sp in _multi_process_jobs(train, evaluation)
+    ]
+    ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
+    _assert_multi_process_run(_run_processes("batched", tmp_path), ref)
+
+
+@pytest.mark.slow  # two processes compiling the pool: ~1 min
+def test_pool_runs_over_the_devices_of_several_processes(runner, train, evaluation, robot, tmp_path):
+    eps = [
+        batched.episode_params(s, robot, sp.horizon, sp.cbf, CAP)
+        for s, sp in _multi_process_jobs(train, evaluation)
+    ]
+    ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
+    _assert_multi_process_run(_run_processes("pool", tmp_path), ref)
 
 
 def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, train):

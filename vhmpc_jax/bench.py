@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vhmpc_jax import compile_cache, flops
+from vhmpc_jax import compile_cache, flops, hosts
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import append_json_line, write_json
@@ -152,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
         overrides = solver_options(args.solver_option)
     except ValueError as e:
         ap.error(str(e))
+    try:
+        hosts.initialize()  # several processes: the JAX_* variables of vhmpc_jax.hosts
+    except ValueError as e:
+        ap.error(str(e))
     with compile_cache.disabled():  # compile_s is the cold compilation's, whatever is on disk
         return _bench(args, overrides)
 
@@ -177,9 +181,11 @@ def _bench(args, overrides: dict) -> int:
         ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
         print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    partial = out / "batches.jsonl"
-    partial.write_text("")
+    # under jax.distributed every process runs the same measurements; process 0 writes
+    partial = out / "batches.jsonl" if hosts.is_main() else None
+    if partial is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        partial.write_text("")
 
     st = batched.static_for(robot, train.time_limit, "fixed")
     st = st._replace(solver=st.solver._replace(**overrides))
@@ -236,10 +242,13 @@ def _bench(args, overrides: dict) -> int:
             flush=True,
         )
         record = {"batch": b, "episodes_per_s": rates[b], "compile_s": compile_s[b], "lanes": lanes_used[b]}
-        append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
+        if partial is not None:
+            append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
         if args.no_lockstep:
             continue
         # the lockstep batch (every member's control step together), for comparison
+        if hosts.process_count() > 1:  # each process places its own devices' blocks
+            params = hosts.to_global(params, batched.batch_sharding(batched.BATCH_AXIS))
         t0 = time.perf_counter()
         compiled = fn.lower(params).compile()
         lock_compile[b] = time.perf_counter() - t0
@@ -248,6 +257,7 @@ def _bench(args, overrides: dict) -> int:
             t0 = time.perf_counter()
             lock = jax.block_until_ready(compiled(params))
             best = min(best, time.perf_counter() - t0)
+        lock = hosts.to_host(lock)
         lock_rates[b] = b / best
         # per control step the most iterations any member took (the batch's solve runs that
         # many: vmap of a while loop); per episode what its batch ran (the sum over steps of
@@ -260,7 +270,8 @@ def _bench(args, overrides: dict) -> int:
             if reached.any()
             else 0,
         }
-        append_json_line({"batch": b, "lockstep_episodes_per_s": lock_rates[b]}, partial)
+        if partial is not None:
+            append_json_line({"batch": b, "lockstep_episodes_per_s": lock_rates[b]}, partial)
         print(
             f"JAX lockstep batch {b}: {lock_rates[b]:.2f} episodes/s (compile {lock_compile[b]:.1f} s; "
             f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
@@ -307,10 +318,13 @@ def _bench(args, overrides: dict) -> int:
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
         "device_kinds": [d.device_kind for d in jax.devices()],
+        "processes": jax.process_count(),
         "scenario": train.source,
         "steps_per_episode_static": st.steps,
         "population_seed": args.seed,
     }
+    if not hosts.is_main():
+        return 0
     path = write_json(result, out / "bench.json")
     ratio = "no IPOPT run" if ipopt_rate is None else f"ratio {result['ratio_vs_ipopt']:.3g}x"
     print(

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vhmpc_jax import hosts
 from vhmpc_jax.config import RobotConfig, Scenario
 from vhmpc_jax.dynamics import rk4_step
 from vhmpc_jax.horizon import algorithm1, carry_over_indices
@@ -478,12 +479,20 @@ def batched_episodes(robot: RobotConfig, st: Static, policy=None):
 def sharded(robot: RobotConfig, st: Static):
     """(jitted batched episodes with the batch sharded over every device, device count)."""
     fn = batched_episodes(robot, st)
+    sharding = batch_sharding(BATCH_AXIS)
+    if sharding is None:
+        return jax.jit(fn), 1
+    return jax.jit(fn, in_shardings=sharding, out_shardings=sharding), sharding.num_devices
+
+
+def batch_sharding(axis: str):
+    """A leading batch axis named ``axis`` split over every device (of every process,
+    :mod:`vhmpc_jax.hosts`), None where there is one device."""
     devices = jax.devices()
     if len(devices) == 1:
-        return jax.jit(fn), 1
-    mesh = jax.sharding.Mesh(np.array(devices), (BATCH_AXIS,))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BATCH_AXIS))
-    return jax.jit(fn, in_shardings=sharding, out_shardings=sharding), len(devices)
+        return None
+    mesh = jax.sharding.Mesh(np.array(devices), (axis,))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(axis))
 
 
 def pad_batch(params: EpisodeParams, multiple: int) -> tuple[EpisodeParams, int]:
@@ -501,14 +510,20 @@ def make_runner(robot: RobotConfig, st: Static):
     The batch axis is sharded over every visible device (``jax.sharding``; on a CPU one
     device per core, see :mod:`vhmpc_jax`); a batch is padded with copies of its last
     episode up to a multiple of the device count and the padding is dropped from the
-    result. Under ``jax.distributed`` the devices of every host take part.
+    result. Under ``jax.distributed`` the devices of every process take part: each
+    process passes the same whole batch and gets every episode back, as NumPy arrays
+    (:mod:`vhmpc_jax.hosts`; a batch that differs between processes is refused).
     """
     jitted, n_dev = sharded(robot, st)
 
     def run(params: EpisodeParams) -> Trace:
         b = params.start.shape[0]
         params, pad = pad_batch(params, n_dev)
-        out = jitted(params)
+        if hosts.process_count() > 1:
+            hosts.check_same(params, "the batched loop's episodes")
+            out = hosts.to_host(jitted(hosts.to_global(params, batch_sharding(BATCH_AXIS))))
+        else:
+            out = jitted(params)
         return jax.tree.map(lambda a: a[:b], out) if pad else out
 
     run.jitted = jitted  # e.g. jitted._cache_size(): one compilation per batch shape

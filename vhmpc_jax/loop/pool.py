@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vhmpc_jax import hosts
 from vhmpc_jax.config import RobotConfig
 from vhmpc_jax.loop.batched import (
     BATCH_AXIS,
@@ -44,6 +45,7 @@ from vhmpc_jax.loop.batched import (
     Static,
     StepProblem,
     Trace,
+    batch_sharding,
     pad_batch,
     trace_of,
 )
@@ -501,7 +503,7 @@ def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: 
     multiple of the device count) through ``lanes`` / devices lanes (each width of
     ``lanes``, for a narrowing pool: see :func:`run_pool`); ``share``: the function also
     takes the ``roots`` of :func:`run_pool` (a device's block's own indices)."""
-    devices = jax.devices()
+    devices = jax.devices()  # of every process under jax.distributed (vhmpc_jax.hosts)
     n = len(devices)
     ws = as_widths(lanes)
     if any(w % n for w in ws):
@@ -561,8 +563,15 @@ def make_pool_runner(
             args += (jnp.asarray(np.concatenate(local)),)
         # to the host first: reordering a sharded result would be a program with
         # collectives across the devices, and a device that finishes its pool much later
-        # than the others (more than XLA's CPU rendezvous timeout of 40 s) aborts it
-        out, ran = jax.tree.map(np.asarray, jitted(*args))
+        # than the others (more than XLA's CPU rendezvous timeout of 40 s) aborts it.
+        # Several processes (jax.distributed): each places its devices' blocks of the
+        # same whole batch, and the results are all-gathered once every pool is done.
+        if hosts.process_count() > 1:
+            hosts.check_same(args, "the pool's episodes")
+            args = hosts.to_global(args, batch_sharding(DEVICE_AXIS))
+            out, ran = hosts.to_host(jitted(*args))
+        else:
+            out, ran = jax.tree.map(np.asarray, jitted(*args))
         out = jax.tree.map(lambda a: a[inverse][:count], out)
         if stats:
             return out, {k: int(np.sum(v)) for k, v in ran._asdict().items()} | {
