@@ -398,7 +398,8 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
     if st.early_stop:
         # Stops once the episode is done (under vmap, once every episode of the batch is),
         # instead of computing masked steps up to S.
-        _, rec0 = jax.eval_shape(loop.step, init)
+        step = jax.jit(loop.step)
+        _, rec0 = jax.eval_shape(step, init)
         bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
 
         def w_cond(state):
@@ -407,7 +408,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
 
         def w_body(state):
             i, c, bufs = state
-            c, rec = loop.step(c)
+            c, rec = step(c)
             return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), bufs, rec)
 
         _, final, recs = jax.lax.while_loop(w_cond, w_body, (jnp.asarray(0), init, bufs))

@@ -203,7 +203,8 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
         lane, solved = _advance_lanes(robot, st, p, lane)
     else:
         lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
-    ends = jax.vmap(lambda p, ln, s: _end_step(robot, st, p, ln, s))
+    # jitted, so that the branch below reuses the trace the shapes come from
+    ends = jax.jit(jax.vmap(lambda p, ln, s: _end_step(robot, st, p, ln, s)))
     shapes = jax.eval_shape(ends, p, lane, solved)
 
     def none(lane):
