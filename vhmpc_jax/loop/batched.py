@@ -398,7 +398,7 @@ def episode(robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta
     if st.early_stop:
         # Stops once the episode is done (under vmap, once every episode of the batch is),
         # instead of computing masked steps up to S.
-        step = jax.jit(loop.step)
+        step = jax.jit(loop.step)  # jitted: the loop body reuses the trace eval_shape makes
         _, rec0 = jax.eval_shape(step, init)
         bufs = jax.tree.map(lambda r: jnp.zeros((st.steps, *r.shape), r.dtype), rec0)
 
