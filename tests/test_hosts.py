@@ -1,7 +1,7 @@
 """vhmpc_jax.hosts: which multi-process run the environment asks for, and the batch digest.
 
 The runs themselves (real processes on loopback) are in tests/test_jax.py
-(``test_*_runs_over_the_devices_of_several_processes``)."""
+(``test_runner_uses_the_devices_of_several_processes``)."""
 
 from __future__ import annotations
 

@@ -538,25 +538,19 @@ def _assert_multi_process_run(results, ref):
     _assert_same_episodes(got, ref, [(i, i) for i in range(3)], iterations_apart=2)
 
 
-def test_batched_loop_runs_over_the_devices_of_several_processes(runner, train, evaluation, robot, tmp_path):
+@pytest.mark.parametrize(
+    "kind",
+    ["batched", pytest.param("pool", marks=pytest.mark.slow)],  # two processes compiling the pool: ~1 min
+)
+def test_runner_uses_the_devices_of_several_processes(kind, runner, train, evaluation, robot, tmp_path):
     # jax.distributed, two processes on loopback (Gloo collectives): each passes the same
-    # batch and gets every episode back (vhmpc_jax.hosts).
+    # batch and gets every episode back (vhmpc_jax.hosts), from the batched loop or the pool.
     eps = [
         batched.episode_params(s, robot, sp.horizon, sp.cbf, CAP)
         for s, sp in _multi_process_jobs(train, evaluation)
     ]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
-    _assert_multi_process_run(_run_processes("batched", tmp_path), ref)
-
-
-@pytest.mark.slow  # two processes compiling the pool: ~1 min
-def test_pool_runs_over_the_devices_of_several_processes(runner, train, evaluation, robot, tmp_path):
-    eps = [
-        batched.episode_params(s, robot, sp.horizon, sp.cbf, CAP)
-        for s, sp in _multi_process_jobs(train, evaluation)
-    ]
-    ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
-    _assert_multi_process_run(_run_processes("pool", tmp_path), ref)
+    _assert_multi_process_run(_run_processes(kind, tmp_path), ref)
 
 
 def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, train):
