@@ -167,7 +167,8 @@ from vhmpc_jax.policy.train import relaxed_objectives
 spec, theta, info = load_policy(out / "policies" / "w0", cfg.robot)
 P = params_of(cfg, cfg.heldout)
 learned = sim.hard(P, theta)  # hard horizons: the deployable policy
-rule = jax.jit(batched.batched_episodes(cfg.robot, batched.static_for(cfg.robot, 15.0, "fixed")))(P)
+limit = max(s.time_limit for s in cfg.train + cfg.heldout)  # the learned policy's episodes' limit
+rule = jax.jit(batched.batched_episodes(cfg.robot, batched.static_for(cfg.robot, limit, "fixed")))(P)
 for name, tr in (("learned", learned), ("Algorithm 1", rule)):
     rtf, safe, goal = jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(tr, P)
     print(f"{name:12s} realTimeFun {np.mean(rtf):8.2f}  safeFun {np.mean(safe):7.2f}  goal reached {np.asarray(tr.reached_goal).tolist()}")
