@@ -114,17 +114,19 @@ def to_global(tree, sharding):
 
 
 def to_host(tree):
-    """Every leaf as a NumPy array of its global shape, on every process (an all-gather
-    over the processes where a leaf has blocks on another process's devices)."""
+    """Every leaf as a NumPy array of its global shape, on every process: the leaves with
+    blocks on another process's devices are all-gathered in one program (replicated
+    outputs), not one collective per leaf."""
     import jax
-    from jax.experimental import multihost_utils
 
-    def one(a):
-        if isinstance(a, jax.Array) and not a.is_fully_addressable:
-            return np.asarray(multihost_utils.process_allgather(a, tiled=True))
-        return np.asarray(a)
-
-    return jax.tree.map(one, tree)
+    leaves, treedef = jax.tree.flatten(tree)
+    remote = [i for i, a in enumerate(leaves) if isinstance(a, jax.Array) and not a.is_fully_addressable]
+    if remote:
+        shardings = [leaves[i].sharding.update(spec=jax.sharding.PartitionSpec()) for i in remote]
+        gathered = jax.jit(lambda *xs: xs, out_shardings=tuple(shardings))(*(leaves[i] for i in remote))
+        for i, a in zip(remote, gathered, strict=True):
+            leaves[i] = a.addressable_data(0)
+    return jax.tree.unflatten(treedef, [np.asarray(a) for a in leaves])
 
 
 def digest(tree) -> np.ndarray:
