@@ -157,3 +157,26 @@ def check_same(tree, what: str) -> None:
             f"{what}: processes {differ} hold another batch than process 0 (every process of a "
             f"jax.distributed run must build the same batch: the same command line and files)"
         )
+
+
+def broadcast(tree):
+    """Process 0's ``tree`` on every process (the others pass one of the same shapes and
+    dtypes, whose values are ignored), as NumPy arrays; every process must use the
+    result, process 0 too (a sum over the processes: −0.0 arrives as 0.0)."""
+    import jax
+    from jax.experimental import multihost_utils
+
+    return jax.tree.map(np.asarray, multihost_utils.broadcast_one_to_all(tree))
+
+
+# The leader/follower calls of a multi-process tuner (vhmpc_jax.tune.evaluate): process 0
+# runs the search and announces each batch it evaluates; the others only run batches.
+RUN, STOP = 1, 0
+
+
+def announce(op: int, *values: int) -> np.ndarray:
+    """Process 0's header of the next collective call (op, then up to 3 integers), the
+    same on every process; a follower passes anything (:func:`broadcast`)."""
+    header = np.zeros(4, np.int64)
+    header[0], header[1 : 1 + len(values)] = op, values
+    return broadcast(header)

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from vhmpc_jax import compile_cache
+from vhmpc_jax import compile_cache, hosts
 from vhmpc_jax.config import ConfigError
 
 
@@ -38,8 +38,6 @@ def main(argv: list[str] | None = None) -> int:
     compile_cache.enable()  # a later run of the same programs reads them from disk
 
     from vhmpc_jax.tune.config import load_tune_config
-    from vhmpc_jax.tune.report import grid_search, write_outputs
-    from vhmpc_jax.tune.search import run_search
 
     out = Path(args.out)
     try:
@@ -50,6 +48,42 @@ def main(argv: list[str] | None = None) -> int:
             mode=args.mode,
             solver=args.solver,
         )
+        multi = _join(cfg)
+        if multi and not hosts.is_main():
+            from vhmpc_jax.tune.evaluate import JaxEvaluator
+
+            JaxEvaluator(cfg, cfg.population, cache=False).follow()  # process 0 writes everything
+            return 0
+        try:
+            return _run(args, cfg, out)
+        finally:
+            if multi:
+                hosts.announce(hosts.STOP)  # the other processes' evaluators end
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _join(cfg) -> bool:
+    """Join a multi-process run the environment asks for (vhmpc_jax.hosts): process 0 runs
+    the search and writes, the others run its JAX evaluations' share of the devices."""
+    try:
+        asked = hosts.settings() is not None
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if asked and cfg.solver != "jax":  # refused before joining: no process waits for this one
+        raise ConfigError(
+            f"a jax.distributed run ({hosts.ADDRESS} set) evaluates with solver = 'jax'; "
+            f"the {cfg.solver} evaluator runs on one host"
+        )
+    return hosts.initialize()
+
+
+def _run(args, cfg, out: Path) -> int:
+    from vhmpc_jax.tune.report import grid_search, write_outputs
+    from vhmpc_jax.tune.search import run_search
+
+    try:
         stages = {}
         t0 = time.perf_counter()
         st = run_search(cfg, out, resume=args.resume, progress=not args.no_progress)

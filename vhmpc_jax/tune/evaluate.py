@@ -120,11 +120,51 @@ class JaxEvaluator(Evaluator):
         self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
         self.static = batched.static_for(robot, max(s.time_limit for s in cfg.scenarios), "fixed")
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
-        episodes = batch * len(cfg.scenarios)
-        # the individuals of a generation share the steps their horizons have in common
-        self.runner = pool.make_pool_runner(robot, self.static, pool.default_lanes(episodes), share=True)
+        self._pool = pool
+        self._runners: dict = {}
+        self.runner = self._runner(batch * len(cfg.scenarios))
         self.cache = EpisodeCache(cfg.scenarios, robot) if cache else None
         self.ran = 0  # individuals run (the others were found in the cache)
+
+    def _runner(self, episodes: int):
+        """The pool for ``episodes`` episodes per call (one per size; on every process alike)."""
+        if episodes not in self._runners:
+            # the individuals of a generation share the steps their horizons have in common
+            pool, lanes = self._pool, self._pool.default_lanes(episodes)
+            self._runners[episodes] = pool.make_pool_runner(self.cfg.robot, self.static, lanes, share=True)
+        return self._runners[episodes]
+
+    def _template(self, episodes: int):
+        """Episode inputs of the shapes and dtypes of a call of ``episodes`` episodes."""
+        r = self.cfg.robot.horizon_rule
+        items = [self._batched.with_rule(p, r.k, r.large_per_size) for p in self.base]
+        return self._batched.stack(items * (episodes // len(items)))
+
+    def _pool_run(self, stacked, count: int):
+        """The pool on ``stacked`` (its first ``count`` episodes real). In a multi-process
+        run (vhmpc_jax.hosts) process 0 first announces the call and broadcasts the
+        batch, and the other processes, in :meth:`follow`, make the same call."""
+        from vhmpc_jax import hosts
+
+        episodes = stacked.start.shape[0]
+        if hosts.process_count() > 1:
+            hosts.announce(hosts.RUN, episodes, count)
+            stacked = hosts.broadcast(stacked)
+        return self._runner(episodes)(self._jax.tree.map(self._jnp.asarray, stacked), count)
+
+    def follow(self) -> int:
+        """A process other than 0 of a multi-process tuner: run each batch process 0
+        announces (its devices' share) until it announces the end; returns the calls run."""
+        from vhmpc_jax import hosts
+
+        calls = 0
+        while True:
+            op, episodes, count, _ = hosts.announce(hosts.STOP).tolist()
+            if op == hosts.STOP:
+                return calls
+            stacked = hosts.broadcast(self._template(episodes))
+            self._runner(episodes)(self._jax.tree.map(self._jnp.asarray, stacked), count)
+            calls += 1
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, dict]:
         X = np.asarray(X, float)
@@ -150,8 +190,7 @@ class JaxEvaluator(Evaluator):
         params = []
         for r in rules + [rules[-1]] * (self.batch - P):
             params += [self._batched.with_rule(p, r.k, r.large_per_size) for p in self.base]
-        stacked = self._jax.tree.map(self._jnp.asarray, self._batched.stack(params))
-        trace = self._jax.block_until_ready(self.runner(stacked, P * S))
+        trace = self._jax.block_until_ready(self._pool_run(self._batched.stack(params), P * S))
         trace = self._jax.tree.map(np.asarray, trace)
         summaries = []
         for i in range(P):

@@ -111,10 +111,17 @@ class Checkpoints:
     """The run's orbax checkpoints (the last two generations kept)."""
 
     def __init__(self, out: Path):
+        import jax
         import orbax.checkpoint as ocp
 
         self.ocp = ocp
-        options = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False, create=True)
+        # in a multi-process run (vhmpc_jax.hosts) process 0 alone searches and checkpoints:
+        # orbax must not wait at its barriers for the others
+        only_here = ocp.options.MultiprocessingOptions(primary_host=jax.process_index(),
+                                                       active_processes={jax.process_index()})  # fmt: skip
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=2, enable_async_checkpointing=False, create=True, multiprocessing_options=only_here
+        )
         self.manager = ocp.CheckpointManager((out / CHECKPOINTS).absolute(), options=options)
 
     def latest(self) -> State | None:
