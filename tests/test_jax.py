@@ -491,36 +491,13 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
 def _run_processes(kind: str, out, count: int = 2) -> list[dict]:
     """tests/hosts_worker.py in ``count`` real processes of one jax.distributed run
     (loopback, one CPU device each); the result each process got."""
-    import os
-    import socket
-    import subprocess
     import sys
     from pathlib import Path
 
-    with socket.socket() as s:  # a free port for the coordinator
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    import jax_processes
+
     worker = Path(__file__).resolve().parent / "hosts_worker.py"
-    procs = []
-    for i in range(count):
-        env = os.environ | {
-            "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
-            "JAX_NUM_PROCESSES": str(count),
-            "JAX_PROCESS_ID": str(i),
-            "VHMPC_CPU_DEVICES": "1",
-        }
-        env.pop("XLA_FLAGS", None)
-        cmd = [sys.executable, str(worker), str(out), kind]
-        procs.append(
-            subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        )
-    try:
-        logs = [p.communicate(timeout=400)[0] for p in procs]
-    finally:
-        for p in procs:
-            p.kill()
-    for p, log in zip(procs, logs, strict=True):
-        assert p.returncode == 0, log[-3000:]
+    jax_processes.run([[sys.executable, str(worker), str(out), kind]] * count, timeout=400)
     return [dict(np.load(out / f"{kind}-{i}.npz")) for i in range(count)]
 
 

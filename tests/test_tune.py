@@ -238,53 +238,21 @@ def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
         assert float(r["real_time_fun_rel_diff"]) < 0.01 and float(r["safe_fun_rel_diff"]) < 0.05
 
 
-def _distributed_env(port: int, count: int, i: int) -> dict:
-    """The environment of process ``i`` of a jax.distributed run on loopback (one CPU
-    device per process)."""
-    env = os.environ | {
-        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
-        "JAX_NUM_PROCESSES": str(count),
-        "JAX_PROCESS_ID": str(i),
-        "VHMPC_CPU_DEVICES": "1",
-    }
-    env.pop("XLA_FLAGS", None)
-    return env
-
-
 @pytest.mark.slow  # three tuner processes compiling the pool: ~3 min
 def test_tuner_over_two_processes_evaluates_what_one_process_does(tmp_path):
     # Process 0 runs the search and writes; process 1 only runs its devices' share of
     # each generation's batch (vhmpc_jax.hosts, a real jax.distributed run on loopback)
     # and writes nothing, even to its own --out. The same global device count (2) as the
     # one-process run, so the pool deals the episodes alike: the same evaluations.
-    import socket
+    import jax_processes
 
     cmd = lambda out: _tune(out, 1, "--seed", "3", "--no-validate")  # noqa: E731
     one_env = os.environ | {"VHMPC_CPU_DEVICES": "2"}
     one_env.pop("XLA_FLAGS", None)
     one = subprocess.run(cmd(tmp_path / "one"), capture_output=True, text=True, timeout=900, env=one_env)
     assert one.returncode == 0, one.stderr[-2000:]
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
     outs = [tmp_path / "two", tmp_path / "follower"]
-    procs = [
-        subprocess.Popen(
-            cmd(outs[i]),
-            env=_distributed_env(port, 2, i),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )  # fmt: skip
-        for i in range(2)
-    ]
-    try:
-        logs = [p.communicate(timeout=600)[0] for p in procs]
-    finally:
-        for p in procs:
-            p.kill()
-    for p, log in zip(procs, logs, strict=True):
-        assert p.returncode == 0, log[-3000:]
+    jax_processes.run([cmd(outs[0]), cmd(outs[1])])
     assert not outs[1].exists()
     assert _csv(outs[0] / "evaluations.csv") == _csv(tmp_path / "one" / "evaluations.csv")
     assert _csv(outs[0] / "pareto.csv") == _csv(tmp_path / "one" / "pareto.csv")
@@ -292,7 +260,9 @@ def test_tuner_over_two_processes_evaluates_what_one_process_does(tmp_path):
 
 def test_multi_process_tuner_refuses_the_ipopt_evaluators(tmp_path):
     # refused before joining: no coordinator needed for the message
-    env = _distributed_env(1, 2, 0) | {"JAX_COORDINATOR_ADDRESS": "127.0.0.1:1"}
+    import jax_processes
+
+    env = jax_processes.env(1, 2, 0)
     proc = subprocess.run(_tune(tmp_path / "x", 1, "--solver", "ipopt_tree"), capture_output=True,
                           text=True, timeout=300, env=env)  # fmt: skip
     assert proc.returncode == 2 and "solver = 'jax'" in proc.stderr, proc.stderr[-2000:]
