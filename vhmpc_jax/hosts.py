@@ -19,7 +19,8 @@ A process joins a run when its environment says so (:func:`initialize`):
   supplies all three.
 
 On a CPU the processes' collectives go through Gloo (JAX's default), so a run of several
-processes on one machine over loopback is a real test of it (tests/test_hosts.py).
+processes on one machine over loopback is a real test of it (tests/test_jax.py,
+tests/test_tune.py).
 Only process 0 writes a tool's output files (:func:`is_main`).
 """
 
@@ -70,7 +71,8 @@ def settings(environ: Mapping[str, str] | None = None) -> dict | None:
     if "num_processes" in kwargs and kwargs["num_processes"] < 1:
         raise ValueError(f"{COUNT}={kwargs['num_processes']}: expected at least 1")
     if "process_id" in kwargs and not 0 <= kwargs["process_id"] < kwargs.get("num_processes", 1 << 30):
-        raise ValueError(f"{ID}={kwargs['process_id']}: expected 0 <= id < {COUNT}={kwargs['num_processes']}")
+        count = kwargs.get("num_processes", "the process count")
+        raise ValueError(f"{ID}={kwargs['process_id']}: expected 0 <= id < {COUNT}={count}")
     return kwargs
 
 
