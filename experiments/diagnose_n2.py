@@ -40,7 +40,7 @@ from vhmpc_jax.solvers.ipopt import IpoptMPC
 N, N_MAX = 2, 20
 # the solver before the adaptive merit weight: ν fixed at 1e4
 FIXED_WEIGHT = jaxmpc.Options(
-    n_max=N_MAX, nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed"
+    n_max=N_MAX, nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed", iters=30
 )
 
 

@@ -298,9 +298,9 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     solve_batch = jax.jit(
         jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
     )
-    fixed = jaxmpc.Options(mu_strategy="fixed")
+    fixed = jaxmpc.Options(mu_strategy="fixed", iters=30)
     mono = jaxmpc.Options(mu_strategy="monotone", tol=1e-8)
-    mono_long = jaxmpc.Options(mu_strategy="monotone", tol=1e-8, iters=60)
+    mono_long = jaxmpc.Options(mu_strategy="monotone", tol=1e-8, iters=2 * mono.iters)
     default = jaxmpc.Options()
     assert default.mu_strategy == "monotone" and default.tol == 1e-6
     configs = ((train, 6, False), (evaluation, 12, True))
@@ -486,6 +486,41 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
     order = [0, 1, 2, 2, 0, 1]
     got = pool_runner(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])))
     _assert_same_episodes(got, ref, enumerate(order))
+
+
+def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
+    # The three paper configurations, each twice, through a pool of three horizon classes
+    # (2, 10 and 20 stages; 2 lanes each per device, then 1 each): N = 2 solves on 2
+    # stages, the evaluation's N = 10 with the CBF on 10, and Algorithm 1 on the training
+    # scenario moves between the classes at each switch of its horizon (2 and 16). Each
+    # episode must be the batched loop's (n_max stages throughout): the same horizons,
+    # solves and outcome, IPOPT's paths (as the closed-loop test), and the states and
+    # controls within 1e-4 (the fewer padded stages enter the solver's scaled error and
+    # step length, so converged solves differ at the level of its tolerance, 1e-6, not
+    # the 1e-6 m of two schedules of the same problems; a lane solving the wrong horizon
+    # or warm start differs by centimetres). And the classes' lanes run what an
+    # unclassed pool runs: every episode's iterations within a few per cent.
+    jobs = _multi_process_jobs(train, evaluation)
+    eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
+    ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
+    order = [0, 1, 2, 2, 0, 1]
+    classed = pool.make_pool_runner(robot, _loop_static(robot), (12, 6), classes=(2, 10, N_MAX))
+    got, ran = classed(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])), stats=True)
+    for j, i in enumerate(order):
+        act = np.asarray(ref.active[i])
+        assert np.array_equal(np.asarray(got.active[j]), act), j
+        assert np.array_equal(np.asarray(got.horizon[j])[act], np.asarray(ref.horizon[i])[act]), j
+        for field in ("x", "u"):
+            diff = np.abs(np.asarray(getattr(got, field)[j]) - np.asarray(getattr(ref, field)[i]))[act]
+            assert diff.max() <= 1e-4, (field, j, diff.max())
+        for field in ("steps", "reached_goal", "collided", "timed_out"):
+            assert np.asarray(getattr(got, field)[j]) == np.asarray(getattr(ref, field)[i]), (field, j)
+        assert not np.any(np.asarray(got.infeasible[j])), j
+        its, its_ref = int(np.asarray(got.iterations[j]).sum()), int(np.asarray(ref.iterations[i]).sum())
+        assert abs(its - its_ref) <= 0.05 * its_ref, (j, its, its_ref)
+    horizons = np.asarray(got.horizon)[np.asarray(got.active)]
+    assert {2, 10, 16} <= set(horizons.tolist())  # every class solved something
+    assert ran["lane_passes"] >= int(np.asarray(got.iterations).sum())
 
 
 def _run_processes(kind: str, out, count: int = 2) -> list[dict]:
@@ -685,6 +720,71 @@ def test_first_definite_shift_is_the_grids_first_in_two_rounds(counts, group):
     assert int(index) == int(np.argmax(neg == 0))
 
 
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, N_MAX), extra=st.integers(0, N_MAX), warm=st.booleans())
+def test_an_iterates_first_stages_are_the_shorter_problems_iterate(train, robot, seed, n, extra, warm):
+    # The pool's horizon classes solve a step of horizon n on Nk ≥ n stages: the N-stage
+    # start, truncated to its first Nk stages, must be the Nk-stage problem's start
+    # exactly (a stage's inequality rows depend on the controls up to it; the same
+    # arithmetic on fewer rows), and putting it back (extended) must return the N-stage
+    # iterate bit for bit. Drawn: the warm start, its duals, the horizon, the class.
+    nk = min(N_MAX, n + extra)
+    rng = np.random.default_rng(seed)
+    w = batched.weights(robot, 1.0)
+    obs = _obs(train)
+    x0 = jnp.asarray([rng.uniform(0, 3), rng.uniform(2, 4), rng.uniform(-np.pi, np.pi)])
+    goal = jnp.asarray(train.goal)
+    U = jnp.asarray(rng.uniform(-1.5, 1.5, (N_MAX, 2)))
+    Z = jnp.asarray(rng.uniform(0, 5, (N_MAX, CAP)))
+    opt = jaxmpc.Options()
+    full = _START(w, obs, x0, goal, n, U, Z, warm, opt, N_MAX)
+    short = _START(w, obs, x0, goal, n, U[:nk], Z[:nk], warm, opt._replace(n_max=nk), nk)
+    cut = jaxmpc.truncated(full, N_MAX, nk)
+    for a, b in zip(jax.tree.leaves(cut), jax.tree.leaves(short), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (n, nk)
+    back = jaxmpc.extended(full, cut, N_MAX, nk)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(full), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (n, nk)
+
+
+_STARTS: dict = {}
+
+
+def _START(w, obs, x0, goal, n, U, Z, warm, opt, N):
+    """jaxmpc._start of the N-stage problem (jitted once per N)."""
+    if N not in _STARTS:
+
+        def start(w, obs, x0, goal, n, U, Z, warm, N=N, opt=opt):
+            return jaxmpc._start(jaxmpc._Problem(w, obs, x0, goal, n, opt, N), U, Z, warm)
+
+        _STARTS[N] = jax.jit(start)
+    return _STARTS[N](w, obs, x0, goal, jnp.asarray(n), U, Z, jnp.asarray(warm))
+
+
+def test_pool_class_widths_split_the_lanes_by_share(robot):
+    assert pool.class_widths(32, 2) == (16, 16)
+    assert pool.class_widths(48, 2, (2, 1)) == (32, 16)
+    assert pool.class_widths(10, 3, (3, 2, 1)) == (5, 3, 2)
+    assert pool.class_widths(3, 3, (100, 1, 1)) == (1, 1, 1)  # every class at least one lane
+    for width in range(2, 80):
+        for shares in ((1, 1), (3, 1), (1, 5), (2, 1, 1)):
+            got = pool.class_widths(width, len(shares), shares) if width >= len(shares) else None
+            if got is None:
+                continue
+            assert sum(got) == width and min(got) >= 1, (width, shares, got)
+            exact = [width * x / sum(shares) for x in shares]
+            if min(exact) >= 1:  # else lanes go from the largest to the classes without one
+                assert all(abs(g - e) < 1 for g, e in zip(got, exact, strict=True)), got
+    with pytest.raises(ValueError, match="1 lanes for 2 classes"):
+        pool.class_widths(1, 2)
+    st_ = _loop_static(robot)
+    assert pool.check_classes(None, st_) == (N_MAX,)
+    assert pool.check_classes((2, 10, N_MAX), st_) == (2, 10, N_MAX)
+    for bad in ((2, 10), (10, 2, N_MAX), (0, N_MAX), ()):
+        with pytest.raises(ValueError, match="horizon classes"):
+            pool.check_classes(bad, st_)
+
+
 def test_pool_widths_narrow_by_a_factor_down_to_a_floor():
 
     assert pool.widths(16) == (16, 2)
@@ -793,7 +893,7 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
         assert float(sol.violation[padding]) <= 1e-6, padding
         assert bool(sol.feasible[padding]), padding
     # the stalled solve of a fixed weight is not reported as feasible
-    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed")
+    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed", iters=30)
     stalled = jax.jit(
         lambda u: jaxmpc.solve(
             w,

@@ -102,6 +102,28 @@ def lanes_arg(text: str) -> tuple[int, ...]:
         ) from None
 
 
+def classes_arg(text: str) -> tuple[int, ...]:
+    """``--classes``: increasing horizons separated by commas ("2,20")."""
+    try:
+        out = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--classes {text!r}: expected horizons, comma-separated") from None
+    if any(b <= a for a, b in zip(out, out[1:], strict=False)) or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"--classes {text!r}: expected increasing horizons ≥ 1")
+    return out
+
+
+def shares_arg(text: str) -> tuple[float, ...]:
+    """``--class-shares``: positive numbers separated by commas ("2,1")."""
+    try:
+        out = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        out = ()
+    if not out or min(out) <= 0:
+        raise argparse.ArgumentTypeError(f"--class-shares {text!r}: expected positive, comma-separated")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m vhmpc_jax.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
@@ -137,6 +159,21 @@ def main(argv: list[str] | None = None) -> int:
         "vhmpc_jax.loop.pool.share_runs)",
     )
     ap.add_argument(
+        "--classes",
+        type=classes_arg,
+        default=None,
+        metavar="N1,N2,...",
+        help="the pool's horizon classes, increasing to the robot's largest horizon, e.g. 2,20 "
+        "(vhmpc_jax.loop.pool.run_pool; default: none, every lane solves n_max stages)",
+    )
+    ap.add_argument(
+        "--class-shares",
+        type=shares_arg,
+        default=None,
+        metavar="S1,S2,...",
+        help="the lanes' split between the horizon classes, e.g. 2,1 (default: equal)",
+    )
+    ap.add_argument(
         "--solver-option",
         action="append",
         default=[],
@@ -148,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--ipopt-episodes {args.ipopt_episodes}: expected 0 or more")
     if args.share_runs is not None and args.share_runs < 1:
         ap.error(f"--share-runs {args.share_runs}: expected a positive number of runs")
+    shares, classes = args.class_shares, args.classes
+    if shares is not None and (classes is None or len(shares) != len(classes)):
+        ap.error(f"--class-shares {args.class_shares}: expected one share per class of --classes")
     try:
         overrides = solver_options(args.solver_option)
     except ValueError as e:
@@ -196,9 +236,15 @@ def _bench(args, overrides: dict) -> int:
     for b in batches:
         params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
-        lanes_used[b] = args.lanes or pool.default_lanes(b)
+        lanes_used[b] = args.lanes or pool.default_lanes(b, len(args.classes or (0,)))
         runner = pool.make_pool_runner(
-            robot, st, lanes_used[b], share=not args.no_share, share_runs=args.share_runs
+            robot,
+            st,
+            lanes_used[b],
+            share=not args.no_share,
+            share_runs=args.share_runs,
+            classes=args.classes,
+            class_shares=args.class_shares,
         )
         t0 = time.perf_counter()
         jax.block_until_ready(runner(params, b))  # compiles, then runs once
@@ -306,6 +352,8 @@ def _bench(args, overrides: dict) -> int:
         "lockstep_flops_per_episode_executed": flops_lockstep,
         "pool_lanes": lanes_used,
         "pool_shares_steps": not args.no_share,
+        "pool_horizon_classes": args.classes,
+        "pool_class_shares": args.class_shares,
         "lockstep_episodes_per_s": lock_rates,
         "lockstep_compile_s": lock_compile,
         "mean_steps_per_episode": mean_steps,

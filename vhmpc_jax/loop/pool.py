@@ -67,6 +67,9 @@ CPU_EPISODES_PER_LANE = 8
 # 2 of 16 on a CPU, where a pass's indefinite systems numbered 1 or 2 in 92 % of the
 # passes that had any (docs/jax.md)
 CORRECTION_SHARE = 8
+# Lanes of a pool with horizon classes against one without (default_lanes): 1.5, the
+# best of the splits measured at 500 and 2000 episodes (docs/jax.md)
+CLASS_LANES = 1.5
 
 
 class Lane(NamedTuple):
@@ -190,7 +193,33 @@ def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solv
     return nxt, rec, row, over, final
 
 
-def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
+def _advance_classes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions, lengths):
+    """One interior-point iteration in every lane of a pool whose lanes are split into
+    horizon classes (:func:`run_pool`'s ``classes``): the lanes ``regions[k]`` = (a, b)
+    hold steps of horizon ≤ ``lengths[k]``, and their iteration runs on problems of that
+    many stages (the iterate's first stages, :func:`jaxmpc.truncated`), skipped where
+    none of them is busy. One class of ``st.n_max`` stages is :func:`_advance_lanes`."""
+    N = st.n_max
+    if len(lengths) == 1:
+        return _advance_lanes(robot, st, p, lane)
+    outs = []
+    for (a, b), nk in zip(regions, lengths, strict=True):
+        pk, lk = jax.tree.map(lambda x, a=a, b=b: x[a:b], (p, lane))
+        stk = st._replace(n_max=nk, solver=st.solver._replace(n_max=nk))
+
+        def run(pk, lk, stk=stk, nk=nk):
+            if nk == N:
+                return _advance_lanes(robot, stk, pk, lk)
+            new, solved = _advance_lanes(robot, stk, pk, lk._replace(it=jaxmpc.truncated(lk.it, N, nk)))
+            return new._replace(it=jaxmpc.extended(lk.it, new.it, N, nk)), solved
+
+        outs.append(
+            jax.lax.cond(jnp.any(lk.busy), run, lambda pk, lk: (lk, jnp.zeros(lk.busy.shape, bool)), pk, lk)
+        )
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+
+
+def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=None, lengths=None):
     """One pass of the pool's L lanes (``p`` and ``lane`` with a leading axis L): an
     interior-point iteration in every lane, then the end of the control step (or episode)
     in the busy lanes whose solve has ended or whose step does not solve: (lanes, the
@@ -199,7 +228,9 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     rollout, Algorithm 1, the warm start, the next solve's first iterate) run under a
     branch, skipped in the passes where no busy lane's step ends: most passes of a narrow
     pool (docs/jax.md)."""
-    if st.solver.linear_solver == "riccati":
+    if lengths is not None and len(lengths) > 1:
+        lane, solved = _advance_classes(robot, st, p, lane, regions, lengths)
+    elif st.solver.linear_solver == "riccati":
         lane, solved = _advance_lanes(robot, st, p, lane)
     else:
         lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
@@ -249,6 +280,8 @@ def run_pool(
     lanes: int | tuple[int, ...],
     valid=None,
     roots=None,
+    classes: tuple[int, ...] | None = None,
+    class_shares: tuple[float, ...] | None = None,
 ) -> tuple[Trace, PoolStats]:
     """E episodes (params with a leading axis E) through ``lanes`` lanes: their Traces (E, ...)
     and the pool's :class:`PoolStats`.
@@ -271,23 +304,45 @@ def run_pool(
     kept per group, and each episode's are gathered back from the groups it belonged to
     (:func:`_rebuild`). The result is the unshared pool's, up to the rounding by which
     pools that schedule differently differ (``tests/test_jax.py``, docs/jax.md).
+
+    ``classes`` (increasing horizons, the last ``st.n_max``), optional: horizon classes.
+    Each width's lanes are split between the classes (:func:`class_widths`, by
+    ``class_shares``, equal by default), and a class's lanes solve only steps whose
+    horizon is at most its length, on problems of that many stages instead of n_max (an
+    iteration's cost is about proportional to the stages: docs/jax.md). A step whose
+    horizon belongs to another class than its lane's waits, with its carry, for a lane
+    of that class (as a forked group waits). The masks are the same, but the padded
+    stages are fewer, and they enter the interior-point method's scaled error and step
+    length, so the iterates differ from the n_max-stage solve's at the level of the
+    solver's tolerance.
     """
     st = st._replace(solver=st.solver._replace(batch_axis=BATCH_AXIS))
     if st.solver.differentiable:
         raise ValueError("run_pool: Options.differentiable is for the batched loop's scan (reverse mode)")
     E = params.start.shape[0]
+    lengths = check_classes(classes, st)
+    K = len(lengths)
+    if K > 1 and st.solver.linear_solver != "riccati":
+        raise ValueError("run_pool: horizon classes need the Riccati linear solver")
+    ids = jnp.arange(E, dtype=jnp.int32)
+    if K > 1 and roots is None:
+        roots = ids  # every episode its own group: a step that changes class waits as a group
     share = roots is not None
     ws = as_widths(lanes)
-    L = min(ws[0], E)
-    ws = (L, *(w for w in ws[1:] if w < L))
+    L = max(min(ws[0], E), K)
+    ws = (L, *(w for w in ws[1:] if K <= w < L))
+    # each width's lanes by class: the static (start, end) of each class's lanes
+    regions = [_regions(class_widths(w, K, class_shares)) for w in ws]
     valid = jnp.ones(E, bool) if valid is None else valid
-    ids = jnp.arange(E, dtype=jnp.int32)
     take = lambda idx: jax.tree.map(lambda a: a[idx], params)  # noqa: E731
     start = jax.vmap(lambda p, e, c: _start(robot, st, p, e, c))
-    passes = lambda p, lane: _pass(robot, st, p, lane)  # noqa: E731
+    passes = lambda p, lane, i=0: _pass(robot, st, p, lane, regions[i], lengths)  # noqa: E731
+    cls_of = lambda n: jnp.searchsorted(jnp.asarray(lengths, jnp.int32), n).astype(jnp.int32)  # noqa: E731
     inits = jax.vmap(lambda p: Loop(robot, st, p).init())
     first = take(jnp.arange(1))
-    _, rec0, _, _, carry0 = jax.eval_shape(lambda p: passes(p, start(p, jnp.arange(1), None)), first)
+    _, rec0, _, _, carry0 = jax.eval_shape(
+        lambda p: _pass(robot, st, p, start(p, jnp.arange(1), None)), first
+    )
     rec0, carry0 = (
         jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), t) for t in (rec0, carry0)
     )
@@ -301,13 +356,21 @@ def run_pool(
         group = _leaders(jnp.where(valid, roots, ids).astype(jnp.int32) * (st.n_max + 1) + n0)
         pending = valid & (group == ids)
         tree = _Tree(group, ids, jnp.zeros(E, jnp.int32), c0)
+        wait_cls = cls_of(n0)  # the class of each waiting group's next step
     else:
         pending, tree = valid, None
+        wait_cls = jnp.zeros(E, jnp.int32)
 
-    def load(lane, lane_p, pending, tree):
-        """Idle lanes take the waiting episodes (groups), first the lowest-numbered, in lane order."""
+    def load(lane, lane_p, pending, tree, wait_cls, i=0):
+        """Idle lanes take the waiting episodes (groups), first the lowest-numbered, in lane
+        order; with classes each class's lanes those whose next step is of that class."""
         need = ~lane.busy
-        cand = jnp.nonzero(pending, size=lane.busy.shape[0], fill_value=E)[0][jnp.cumsum(need) - 1]
+        cand = jnp.concatenate(
+            [
+                jnp.nonzero(pending & (wait_cls == k), size=b - a, fill_value=E)[0][jnp.cumsum(need[a:b]) - 1]
+                for k, (a, b) in enumerate(regions[i])
+            ]
+        )
         load = need & (cand < E)
         cand = jnp.minimum(cand, E - 1)
 
@@ -328,7 +391,7 @@ def run_pool(
     # the first L waiting episodes into idle lanes (their contents are replaced)
     idle = start(take(jnp.zeros(L, jnp.int32)), jnp.zeros(L, jnp.int32), None)
     lanes0, lane_p0, pending = load(
-        idle._replace(busy=jnp.zeros(L, bool)), take(jnp.zeros(L, jnp.int32)), pending, tree
+        idle._replace(busy=jnp.zeros(L, bool)), take(jnp.zeros(L, jnp.int32)), pending, tree, wait_cls
     )
     state = (
         lanes0,
@@ -338,62 +401,134 @@ def run_pool(
         bufs,
         finals,
         PoolStats(jnp.zeros(1, jnp.int32), jnp.zeros(1, jnp.int32)),
+        wait_cls,
     )
+    lane_cls = [
+        jnp.asarray(np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(r)]), jnp.int32)
+        for r in regions
+    ]
 
-    def body(state):
-        lane, lane_p, pending, tree, bufs, finals, stats = state
+    def body(state, i=0):
+        lane, lane_p, pending, tree, bufs, finals, stats, wait_cls = state
         stats = PoolStats(stats.passes + 1, stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32))
-        lane, rec, row, over, final = passes(lane_p, lane)
+        lane, rec, row, over, final = passes(lane_p, lane, i)
         ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
         bufs = jax.tree.map(lambda b, r: b.at[ep_rec, jnp.maximum(row, 0)].set(r, mode="drop"), bufs, rec)
         finals = jax.tree.map(
             lambda f, v: f.at[jnp.where(over, lane.ep, E)].set(v, mode="drop"), finals, final
         )
         if share:
-            pending, tree = _fork(robot, st, params, lane, pending, tree)
-        lane, lane_p, pending = load(lane, lane_p, pending, tree)
-        return lane, lane_p, pending, tree, bufs, finals, stats
+            pending, tree, wait_cls = _fork(robot, st, params, lane, pending, tree, wait_cls, cls_of)
+        if K > 1:
+            # a step prepared in this pass whose horizon is of another class than its lane's
+            # leaves the lane and waits, with its carry, for one of that class
+            k = cls_of(lane.q.n)
+            out = lane.busy & (lane.count == 0) & lane.q.solve_now & (k != lane_cls[i])
+            to = jnp.where(out, lane.ep, E)
+            pending = pending.at[to].set(True, mode="drop")
+            wait_cls = wait_cls.at[to].set(k, mode="drop")
+            tree = tree._replace(
+                carry=jax.tree.map(lambda b, v: b.at[to].set(v, mode="drop"), tree.carry, lane.c)
+            )
+            lane = lane._replace(busy=lane.busy & ~out)
+        lane, lane_p, pending = load(lane, lane_p, pending, tree, wait_cls, i)
+        return lane, lane_p, pending, tree, bufs, finals, stats, wait_cls
 
     def work(s):
         return jnp.any(s[0].busy) | jnp.any(s[2])
 
-    def overflow(s):
-        # (after a pass, waiting groups with every lane busy: a narrow pool gives way)
-        return jnp.any(s[2]) & jnp.all(s[0].busy)
+    def overflow(s, i):
+        # (after a pass, waiting groups of a class with all its lanes busy: a narrow pool gives way)
+        return jnp.any(
+            jnp.stack(
+                [jnp.any(s[2] & (s[7] == k)) & jnp.all(s[0].busy[a:b]) for k, (a, b) in enumerate(regions[i])]
+            )
+        )
 
     def level(i, state):
         """Passes at width ``ws[i]`` and, where at most ``ws[i + 1]`` lanes are busy and
         none waits, at the narrower widths; a narrower width returns its lanes to this
         one where groups wait and all its lanes are busy (only sharing forks groups)."""
-        after = ws[i + 1] if i + 1 < len(ws) else -1
+        step = lambda s: body(s, i)  # noqa: E731
+        if i + 1 == len(ws):
+            return jax.lax.while_loop(lambda s: work(s) & ~((i > 0) & overflow(s, i)), step, state)
+        inner_r = regions[i + 1]
 
         def narrow(s):
-            return ~jnp.any(s[2]) & (jnp.sum(s[0].busy) <= after)
+            # no group waits and each class's busy lanes fit its lanes of the next width
+            fits = [
+                jnp.sum(s[0].busy[a:b]) <= b2 - a2
+                for (a, b), (a2, b2) in zip(regions[i], inner_r, strict=True)
+            ]
+            return ~jnp.any(s[2]) & jnp.all(jnp.stack(fits))
 
         def going(s):
-            return work(s) & ~narrow(s) & ~((i > 0) & overflow(s))
-
-        if after < 0:
-            return jax.lax.while_loop(going, body, state)
+            return work(s) & ~narrow(s) & ~((i > 0) & overflow(s, i))
 
         def narrower(s):
-            # the busy lanes (at most `after` of them), in lane order, into a narrower pool
-            keep = jnp.argsort(~s[0].busy, stable=True)[:after]
+            # each class's busy lanes, in lane order, into the narrower pool's lanes of that class
+            keep = jnp.concatenate(
+                [
+                    a + jnp.argsort(~s[0].busy[a:b], stable=True)[: b2 - a2]
+                    for (a, b), (a2, b2) in zip(regions[i], inner_r, strict=True)
+                ]
+            )
             inner = level(i + 1, (*jax.tree.map(lambda a: a[keep], s[:2]), *s[2:]))
             back = jax.tree.map(lambda a, b: a.at[keep].set(b), s[:2], inner[:2])
             return (*back, *inner[2:])
 
         def outer(s):
-            s = jax.lax.while_loop(going, body, s)
+            s = jax.lax.while_loop(going, step, s)
             return jax.lax.cond(work(s) & narrow(s), narrower, lambda s: s, s)
 
-        return jax.lax.while_loop(lambda s: work(s) & ~((i > 0) & overflow(s)), outer, state)
+        return jax.lax.while_loop(lambda s: work(s) & ~((i > 0) & overflow(s, i)), outer, state)
 
     state = level(0, state)
-    _, _, _, tree, bufs, finals, stats = state
+    _, _, _, tree, bufs, finals, stats, _ = state
     if share:
         bufs, finals = _rebuild(st, tree, bufs, finals)
     return trace_of(bufs, finals), stats
+
+
+def check_classes(classes: tuple[int, ...] | None, st: Static) -> tuple[int, ...]:
+    """:func:`run_pool`'s horizon classes as lengths (``(st.n_max,)`` for none); a ValueError
+    names them unless they increase from ≥ 1 to ``st.n_max``."""
+    if classes is None:
+        return (st.n_max,)
+    cs = tuple(int(c) for c in classes)
+    if not cs or cs[0] < 1 or cs[-1] != st.n_max or any(b <= a for a, b in zip(cs, cs[1:], strict=False)):
+        raise ValueError(
+            f"pool horizon classes {classes!r}: expected increasing horizons "
+            f"from ≥ 1 up to n_max = {st.n_max}"
+        )
+    return cs
+
+
+def class_widths(width: int, k: int, shares: tuple[float, ...] | None = None) -> tuple[int, ...]:
+    """``width`` lanes split between ``k`` horizon classes in proportion to ``shares``
+    (equal by default): within one lane of each exact share, but at least one lane each
+    (taken from the largest) (a ValueError
+    unless width ≥ k and the shares are k positive numbers)."""
+    shares = (1.0,) * k if shares is None else tuple(float(x) for x in shares)
+    if width < k or len(shares) != k or min(shares) <= 0:
+        raise ValueError(
+            f"pool class widths: {width} lanes for {k} classes with shares {shares}: "
+            f"expected ≥ {k} lanes and {k} positive shares"
+        )
+    exact = [width * x / sum(shares) for x in shares]
+    out = [int(e) for e in exact]
+    for i in sorted(range(k), key=lambda i: exact[i] - out[i], reverse=True)[: width - sum(out)]:
+        out[i] += 1  # the largest remainders: within one lane of each exact share
+    while min(out) == 0:  # a class without a lane takes one from the largest
+        out[out.index(max(out))] -= 1
+        out[out.index(0)] += 1
+    return tuple(out)
+
+
+def _regions(widths: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
+    """The (start, end) lane indices of consecutive classes of ``widths`` lanes."""
+    ends = np.cumsum(widths)
+    return tuple((int(e - w), int(e)) for e, w in zip(ends, widths, strict=True))
 
 
 class PoolStats(NamedTuple):
@@ -414,11 +549,14 @@ class _Tree(NamedTuple):
     carry: Carry  # (E, ...): the carry a waiting group starts from
 
 
-def _fork(robot: RobotConfig, st: Static, params: EpisodeParams, lane: Lane, pending, tree: _Tree):
+def _fork(
+    robot: RobotConfig, st: Static, params: EpisodeParams, lane: Lane, pending, tree: _Tree, wait_cls, cls_of
+):
     """Split the groups whose step ended in this pass where their members' next horizons
     differ from the lane's (the horizon its first member's rule chose): the leaving
     members of each horizon form a group named by its first member, which waits with the
-    lane's carry. The lane's own first member never leaves."""
+    lane's carry. The lane's own first member never leaves. ``wait_cls`` (E,): each waiting
+    group's class (``cls_of`` of its next horizon), set for the new groups."""
     E, L = pending.shape[0], lane.busy.shape[0]
     ids = jnp.arange(E, dtype=jnp.int32)
     moved = lane.busy & (lane.count == 0) & lane.q.solve_now  # a new step prepared in this pass
@@ -434,19 +572,20 @@ def _fork(robot: RobotConfig, st: Static, params: EpisodeParams, lane: Lane, pen
     )
     split = (li >= 0) & moved[at] & (n != lane.q.n[at]) & (ids != tree.group)
 
-    def apart(pending, tree):
+    def apart(pending, tree, wait_cls):
         group = jnp.where(split, _leaders(jnp.where(split, tree.group * (st.n_max + 1) + n, -1)), tree.group)
         new = split & (group == ids)
         to = jnp.where(new, ids, E)
         carry = jax.tree.map(lambda b, v: b.at[to].set(v[at], mode="drop"), tree.carry, lane.c)
-        return pending | new, _Tree(
+        tree = _Tree(
             group,
             tree.parent.at[to].set(tree.group, mode="drop"),
             tree.fork_row.at[to].set(lane.c.steps[at], mode="drop"),
             carry,
         )
+        return pending | new, tree, jnp.where(new, cls_of(n), wait_cls)
 
-    return jax.lax.cond(jnp.any(split), apart, lambda a, b: (a, b), pending, tree)
+    return jax.lax.cond(jnp.any(split), apart, lambda *a: a, pending, tree, wait_cls)
 
 
 def _leaders(key):
@@ -498,22 +637,32 @@ def _b(mask, a):
     return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
 
 
-def pooled(robot: RobotConfig, st: Static, lanes: int | tuple[int, ...], share: bool = False):
+def pooled(
+    robot: RobotConfig,
+    st: Static,
+    lanes: int | tuple[int, ...],
+    share: bool = False,
+    classes: tuple[int, ...] | None = None,
+    class_shares: tuple[float, ...] | None = None,
+):
     """(jitted ``run_pool(params, valid[, roots])`` over every device, device count): a
     device runs its share of the episodes (a contiguous block; their count must be a
     multiple of the device count) through ``lanes`` / devices lanes (each width of
     ``lanes``, for a narrowing pool: see :func:`run_pool`); ``share``: the function also
-    takes the ``roots`` of :func:`run_pool` (a device's block's own indices)."""
+    takes the ``roots`` of :func:`run_pool` (a device's block's own indices); ``classes``,
+    ``class_shares``: :func:`run_pool`'s horizon classes, in each device's lanes."""
     devices = jax.devices()  # of every process under jax.distributed (vhmpc_jax.hosts)
     n = len(devices)
     ws = as_widths(lanes)
     if any(w % n for w in ws):
         raise ValueError(f"pool lanes {lanes}: expected widths that are multiples of the device count {n}")
     per = tuple(w // n for w in ws)
+    check_classes(classes, st)
+    kw = {"classes": classes, "class_shares": class_shares}
     if share:
-        fn = lambda p, v, r: run_pool(robot, st, p, per, v, r)  # noqa: E731
+        fn = lambda p, v, r: run_pool(robot, st, p, per, v, r, **kw)  # noqa: E731
     else:
-        fn = lambda p, v: run_pool(robot, st, p, per, v)  # noqa: E731
+        fn = lambda p, v: run_pool(robot, st, p, per, v, **kw)  # noqa: E731
     if n == 1:
         return jax.jit(fn), 1
     mesh = jax.sharding.Mesh(np.array(devices), (DEVICE_AXIS,))
@@ -529,14 +678,17 @@ def make_pool_runner(
     lanes: int | tuple[int, ...],
     share: bool = False,
     share_runs: int | None = None,
+    classes: tuple[int, ...] | None = None,
+    class_shares: tuple[float, ...] | None = None,
 ):
     """A jit-compiled function: batched EpisodeParams (E, ...) → Trace (E, ...), E episodes
     through ``lanes`` lanes over every device (:func:`pooled`); E is padded with copies of
     the last episode up to a multiple of the device count, and the padding dropped.
     ``share``: the episodes that differ only in Algorithm 1's parameters share the steps
     they have in common (:func:`run_pool`'s groups, within each device's block), dealt
-    to the devices in ``share_runs`` rounds (default: :func:`share_runs`)."""
-    jitted, n_dev = pooled(robot, st, lanes, share)
+    to the devices in ``share_runs`` rounds (default: :func:`share_runs`). ``classes``,
+    ``class_shares``: horizon classes (:func:`run_pool`)."""
+    jitted, n_dev = pooled(robot, st, lanes, share, classes, class_shares)
 
     def run(params: EpisodeParams, count: int | None = None, stats: bool = False):
         """The Traces (NumPy arrays) of the first ``count`` episodes (all by default; the
@@ -625,15 +777,21 @@ def _alike_blocks(params: EpisodeParams, count: int, n_dev: int, runs: int | Non
     return np.asarray(out)
 
 
-def default_lanes(episodes: int) -> tuple[int, ...]:
+def default_lanes(episodes: int, classes: int = 1) -> tuple[int, ...]:
     """The pool's widths over every device for ``episodes`` episodes: on a CPU
     :func:`cpu_lanes` per device, then an eighth of them once no episode waits
     (:func:`widths`; measured best there, docs/jax.md), elsewhere a quarter of the
-    episodes, narrowed the same way (not measured); each a multiple of the device count."""
+    episodes, narrowed the same way (not measured); each a multiple of the device count.
+    With ``classes`` > 1 horizon classes (:func:`run_pool`), CLASS_LANES times as many
+    (the short classes' lanes cost a fraction of a pass; measured best at 500 and 2000
+    episodes with two classes, docs/jax.md), each width at least ``classes`` per device."""
     n = len(jax.devices())
     each = -(-episodes // n)
     per = cpu_lanes(each) if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
-    return tuple(n * w for w in widths(max(1, min(per, each))))
+    ws = widths(max(1, min(per, each)))
+    if classes > 1:
+        ws = tuple(dict.fromkeys(max(classes, int(round(w * CLASS_LANES))) for w in ws))
+    return tuple(n * w for w in ws)
 
 
 def cpu_lanes(each: int) -> int:

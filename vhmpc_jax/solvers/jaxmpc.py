@@ -41,6 +41,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from vhmpc_jax import problem
 from vhmpc_jax.dynamics import rk4_step
@@ -427,7 +428,12 @@ class Options(NamedTuple):
     """Static settings of the primal-dual interior-point solver (:func:`solve`)."""
 
     n_max: int = 20
-    iters: int = 30
+    # The iteration budget of a solve ("monotone": its cap; "fixed": its trip count). 60:
+    # the solves after Algorithm 1 lengthens the horizon near the box (2 → up to 20
+    # stages, the new stages' controls at rest) take up to about 40 iterations where
+    # IPOPT takes 15–26; a cap of 30 ended some unconverged and infeasible, which moved
+    # the tuner's safeFun by up to 2.5 % from IPOPT's (docs/jax.md, "The solver").
+    iters: int = 60
     mu0: float = 1e-2
     # μ to start from when the solve is warm-started from the previous step's plan and
     # multipliers (None: mu0 as from a cold start). IPOPT's own start here is mu_init = 1e-4.
@@ -755,6 +761,36 @@ class _State(NamedTuple):
     mu: jax.Array
     nu: jax.Array
     done: jax.Array | bool = False  # E_0 ≤ tol (the "monotone" strategy's end), then frozen
+
+
+def prefix_rows(N: int, Nk: int, C: int) -> np.ndarray:
+    """The inequality rows of an N-stage problem (C obstacle slots per stage) that belong
+    to its first Nk stages, in order: the rows of the Nk-stage problem's inequalities
+    (obstacle rows stage by stage, then the box's lower and upper rows stage by stage)."""
+    if not 1 <= Nk <= N:
+        raise ValueError(f"prefix_rows: expected 1 ≤ Nk ≤ N, got Nk {Nk}, N {N}")
+    return np.concatenate([np.arange(Nk * C), N * C + np.arange(2 * Nk), N * C + 2 * N + np.arange(2 * Nk)])
+
+
+def truncated(st: _State, N: int, Nk: int) -> _State:
+    """An N-stage iterate's first Nk stages: an iterate of the Nk-stage problem (the same
+    problem wherever the horizon is ≤ Nk: a stage's rows depend on the controls up to it).
+    Under ``vmap`` or on one iterate."""
+    C = (st.z.shape[-1] - 4 * N) // N
+    rows = prefix_rows(N, Nk, C)
+    return st._replace(u=st.u[..., : 2 * Nk], s=st.s[..., rows], z=st.z[..., rows])
+
+
+def extended(full: _State, part: _State, N: int, Nk: int) -> _State:
+    """``full`` (N stages) with its first Nk stages replaced by ``part``'s (the inverse of
+    :func:`truncated`; the later stages keep ``full``'s values)."""
+    C = (full.z.shape[-1] - 4 * N) // N
+    rows = prefix_rows(N, Nk, C)
+    return part._replace(
+        u=full.u.at[..., : 2 * Nk].set(part.u),
+        s=full.s.at[..., rows].set(part.s),
+        z=full.z.at[..., rows].set(part.z),
+    )
 
 
 def _start(pb: _Problem, U0, z0, warm, zb0=None) -> _State:
