@@ -19,6 +19,8 @@ system, runs only in the lanes that need it, gathered (:func:`_advance_lanes`).
 With ``share`` (the tuner's evaluator, the bench), episodes that differ only in
 Algorithm 1's parameters run the steps their horizon choices have in common once: they
 run as groups that fork where their horizons part (:func:`run_pool`, docs/jax.md).
+With ``classes`` (opt-in), the lanes are split into horizon classes whose lanes solve
+short horizons on fewer stages than n_max (:func:`run_pool`, docs/jax.md).
 
 Each episode computes exactly what :func:`~vhmpc_jax.loop.batched.episode` computes for
 it (the same steps, warm starts and iterations; ``tests/test_jax.py`` compares the two);
@@ -507,8 +509,8 @@ def check_classes(classes: tuple[int, ...] | None, st: Static) -> tuple[int, ...
 def class_widths(width: int, k: int, shares: tuple[float, ...] | None = None) -> tuple[int, ...]:
     """``width`` lanes split between ``k`` horizon classes in proportion to ``shares``
     (equal by default): within one lane of each exact share, but at least one lane each
-    (taken from the largest) (a ValueError
-    unless width ≥ k and the shares are k positive numbers)."""
+    (taken from the largest); a ValueError unless width ≥ k and the shares are k
+    positive numbers."""
     shares = (1.0,) * k if shares is None else tuple(float(x) for x in shares)
     if width < k or len(shares) != k or min(shares) <= 0:
         raise ValueError(
