@@ -33,7 +33,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from vhmpc_jax import bench
-from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.solvers import jaxmpc
@@ -190,13 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/horizon_classes")
     args = ap.parse_args(argv)
     try:
-        overrides = bench.solver_options(args.solver_option)
+        robot, train, st = bench.training_setup(args.solver_option)
     except ValueError as e:
         ap.error(str(e))
-    robot = load_robot()
-    train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
-    st = batched.static_for(robot, train.time_limit, "fixed")
-    st = st._replace(solver=st.solver._replace(**overrides))
     result = {
         "solver_options": st.solver._asdict(),
         "stage_costs_us": stage_costs(robot, train, st, args.lanes),

@@ -36,7 +36,6 @@ import jax
 import jax.numpy as jnp
 
 from vhmpc_jax import bench
-from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.loop import batched, pool
 
 
@@ -165,13 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     try:
-        overrides = bench.solver_options(args.solver_option)
+        robot, train, st = bench.training_setup(args.solver_option, batch_axis=batched.BATCH_AXIS)
     except ValueError as e:
         ap.error(str(e))
-    robot = load_robot()
-    train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
-    st = batched.static_for(robot, train.time_limit, "fixed")
-    st = st._replace(solver=st.solver._replace(batch_axis=batched.BATCH_AXIS, **overrides))
     for L in (int(t) for t in args.lanes.split(",")):
         p = lanes_of(robot, train, L)
         lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax.bench import lanes_arg, solver_options
+from vhmpc_jax.bench import classes_arg, lanes_arg, main, shares_arg, solver_options
 
 
 def test_solver_options_are_parsed_as_their_fields_types():
@@ -36,6 +36,22 @@ def test_bad_solver_options_are_refused_by_name(item, message):
     with pytest.raises(ValueError, match=message) as e:
         solver_options([item])
     assert repr(item) in str(e.value)
+
+
+def test_horizon_classes_and_their_shares_are_parsed_or_refused_by_name(capsys):
+    assert classes_arg("2,20") == (2, 20) and classes_arg("2,10,20") == (2, 10, 20)
+    assert shares_arg("2,1") == (2.0, 1.0)
+    for bad in ("20,2", "2,2,20", "0,20", "two,20", "2,"):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            classes_arg(bad)
+    for bad in ("2,0", "-1,1", "a,b", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            shares_arg(bad)
+    # shares need their classes, one each (refused before anything runs)
+    for argv in (["--class-shares", "2,1"], ["--classes", "2,20", "--class-shares", "1,1,1"]):
+        with pytest.raises(SystemExit):
+            main(["--out", "unused", *argv])
+        assert "expected one share per class of --classes" in capsys.readouterr().err
 
 
 def test_lanes_are_one_width_or_decreasing_widths():

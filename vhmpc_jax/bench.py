@@ -74,6 +74,18 @@ def solver_options(items: list[str]) -> dict:
     return out
 
 
+def training_setup(items: list[str], **solver) -> tuple:
+    """(robot, training scenario, :class:`batched.Static` of its fixed-mode episodes) with
+    the ``KEY=VALUE`` solver options ``items`` (:func:`solver_options`, whose ValueError
+    names a bad item) and the fields ``solver`` applied: the bench's setup, shared with
+    the diagnostics of ``experiments/``."""
+    overrides = solver_options(items)
+    robot = load_robot()
+    train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
+    st = batched.static_for(robot, train.time_limit, "fixed")
+    return robot, train, st._replace(solver=st.solver._replace(**solver, **overrides))
+
+
 def draw_population(size: int, seed: int = 0) -> np.ndarray:
     """A tuner-like population (size, 2): (threshold m, expanded horizon) drawn uniformly
     over the paper's decision space (thresholds 0.2–3.0 m, horizons 2–20)."""
