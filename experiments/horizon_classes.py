@@ -2,6 +2,8 @@
 (docs/jax.md, "Horizon classes" and "The iteration budget").
 
     python -m experiments.horizon_classes [--batch 500] [--lanes 64] [--ipopt 3]
+                                          [--compare R [--compare-only]] [--classes 2,20]
+                                          [--class-shares 2,1]
                                           [--solver-option KEY=VALUE ...] [--out DIR]
 
 1. Cost per stage: ``--lanes`` problems of horizon 2 near the training scenario's start,
@@ -18,6 +20,11 @@
    run by the reference loop, with IPOPT's iterations per solve at the long and the
    short horizon beside the JAX loop's.
 
+4. With ``--compare R``: the pool without and with horizon classes (``--classes``, split
+   by ``--class-shares``, at ``pool.default_lanes(batch, classes)``) side by side on that
+   population, each compiled once and then run R times in turn (AB BA ...): episodes/s
+   and passes per device. ``--compare-only`` skips parts 1–3.
+
 Prints what it measures and writes ``horizon_classes.json`` under ``--out``. A diagnostic,
 not a test.
 """
@@ -33,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vhmpc_jax import bench
+from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
 from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.solvers import jaxmpc
@@ -178,6 +186,35 @@ def ipopt_iterations(robot, train, pop, trace, count: int) -> list[dict]:
     return out
 
 
+def compare(robot, st, params, batch: int, rounds: int, classes, shares) -> dict:
+    """Part 4: episodes/s of the pool without and with horizon classes, run in turn."""
+    lanes = {"without": pool.default_lanes(batch), "classes": pool.default_lanes(batch, len(classes))}
+    runs = {
+        "without": pool.make_pool_runner(robot, st, lanes["without"], share=True),
+        "classes": pool.make_pool_runner(
+            robot, st, lanes["classes"], share=True, classes=classes, class_shares=shares
+        ),
+    }
+    for run in runs.values():
+        run(params, batch)  # compiles
+    out: dict = {k: {"lanes": lanes[k], "episodes_per_s": []} for k in runs}
+    for r in range(rounds):
+        for name in runs if r % 2 == 0 else reversed(list(runs)):
+            t0 = time.perf_counter()
+            _, ran = runs[name](params, batch, stats=True)
+            rate = batch / (time.perf_counter() - t0)
+            out[name]["episodes_per_s"].append(rate)
+            out[name]["passes_per_device"] = ran["passes_per_device"]
+            print(
+                f"  round {r} {name}: {rate:.2f} episodes/s, passes per device {ran['passes_per_device']}",
+                flush=True,
+            )
+    med = {k: float(np.median(out[k]["episodes_per_s"])) for k in runs}
+    out["median_ratio"] = med["classes"] / med["without"]
+    print(f"classes {classes} (shares {shares}) against none: median {out['median_ratio']:.3f}x", flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.horizon_classes", description=__doc__.splitlines()[0]
@@ -185,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=500)
     ap.add_argument("--lanes", type=int, default=64, help="problems of part 1")
     ap.add_argument("--ipopt", type=int, default=3, help="individuals without the goal for part 3 (0: none)")
+    ap.add_argument("--compare", type=int, default=0, metavar="R", help="part 4: rounds (0: none)")
+    ap.add_argument("--compare-only", action="store_true", help="part 4 alone")
+    ap.add_argument("--classes", type=bench.classes_arg, default=(2, 20))
+    ap.add_argument("--class-shares", type=bench.shares_arg, default=(2.0, 1.0))
     ap.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="runs/horizon_classes")
     args = ap.parse_args(argv)
@@ -192,12 +233,17 @@ def main(argv: list[str] | None = None) -> int:
         robot, train, st = bench.training_setup(args.solver_option)
     except ValueError as e:
         ap.error(str(e))
-    result = {
-        "solver_options": st.solver._asdict(),
-        "stage_costs_us": stage_costs(robot, train, st, args.lanes),
-    }
+    result: dict = {"solver_options": st.solver._asdict(), "machine": describe()}
     pop = bench.draw_population(args.batch, 0)
     params = bench.population_params(robot, train, pop)
+    if args.compare:
+        result["compare"] = compare(
+            robot, st, params, args.batch, args.compare, args.classes, args.class_shares
+        )
+    if args.compare_only:
+        print(f"wrote {write_json(result, Path(args.out) / 'horizon_classes.json')}")
+        return 0
+    result["stage_costs_us"] = stage_costs(robot, train, st, args.lanes)
     trace = pool.make_pool_runner(robot, st, pool.default_lanes(args.batch), share=True)(params, args.batch)
     result["population"] = shares(trace, st.solver.iters)
     for kind, rows in (("all solves", "by_horizon"), ("distinct solves", "distinct_by_horizon")):

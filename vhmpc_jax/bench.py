@@ -215,8 +215,7 @@ def main(argv: list[str] | None = None) -> int:
 def _bench(args, overrides: dict) -> int:
     """The measurements of :func:`main`, from its parsed arguments."""
     batches = [int(b) for b in args.batches.split(",")]
-    robot = load_robot()
-    train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
+    robot, train, st = training_setup([], **overrides)
 
     # A population like the tuner's: (threshold, expanded horizon) drawn over the paper's
     # decision space, the same individuals for both solvers.
@@ -239,8 +238,6 @@ def _bench(args, overrides: dict) -> int:
         out.mkdir(parents=True, exist_ok=True)
         partial.write_text("")
 
-    st = batched.static_for(robot, train.time_limit, "fixed")
-    st = st._replace(solver=st.solver._replace(**overrides))
     one = batched.episode_params(train, robot, None, False, 1)
     fn, n_dev = batched.sharded(robot, st)
     rates, compile_s, mean_steps, iters = {}, {}, {}, {}
@@ -248,7 +245,7 @@ def _bench(args, overrides: dict) -> int:
     for b in batches:
         params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
-        lanes_used[b] = args.lanes or pool.default_lanes(b, len(args.classes or (0,)))
+        lanes_used[b] = args.lanes or pool.default_lanes(b, len(args.classes) if args.classes else 1)
         runner = pool.make_pool_runner(
             robot,
             st,

@@ -426,13 +426,21 @@ def run_pool(
             # leaves the lane and waits, with its carry, for one of that class
             k = cls_of(lane.q.n)
             out = lane.busy & (lane.count == 0) & lane.q.solve_now & (k != lane_cls[i])
-            to = jnp.where(out, lane.ep, E)
-            pending = pending.at[to].set(True, mode="drop")
-            wait_cls = wait_cls.at[to].set(k, mode="drop")
-            tree = tree._replace(
-                carry=jax.tree.map(lambda b, v: b.at[to].set(v, mode="drop"), tree.carry, lane.c)
+
+            def release(lane, pending, wait_cls, tree):
+                to = jnp.where(out, lane.ep, E)
+                carry = jax.tree.map(lambda b, v: b.at[to].set(v, mode="drop"), tree.carry, lane.c)
+                return (
+                    lane._replace(busy=lane.busy & ~out),
+                    pending.at[to].set(True, mode="drop"),
+                    wait_cls.at[to].set(k, mode="drop"),
+                    tree._replace(carry=carry),
+                )
+
+            # a branch: in most passes no lane changes class (the carries' scatter skipped)
+            lane, pending, wait_cls, tree = jax.lax.cond(
+                jnp.any(out), release, lambda *a: a, lane, pending, wait_cls, tree
             )
-            lane = lane._replace(busy=lane.busy & ~out)
         lane, lane_p, pending = load(lane, lane_p, pending, tree, wait_cls, i)
         return lane, lane_p, pending, tree, bufs, finals, stats, wait_cls
 

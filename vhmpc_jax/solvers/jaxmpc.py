@@ -431,7 +431,7 @@ class Options(NamedTuple):
     # The iteration budget of a solve ("monotone": its cap; "fixed": its trip count). 60:
     # the solves after Algorithm 1 lengthens the horizon near the box (2 → up to 20
     # stages, the new stages' controls at rest) take up to about 40 iterations where
-    # IPOPT takes 15–26; a cap of 30 ended some unconverged and infeasible, which moved
+    # IPOPT takes 14–26; a cap of 30 ended some unconverged and infeasible, which moved
     # the tuner's safeFun by up to 2.5 % from IPOPT's (docs/jax.md, "The solver").
     iters: int = 60
     mu0: float = 1e-2
