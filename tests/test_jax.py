@@ -484,8 +484,16 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
     order = [0, 1, 2, 2, 0, 1]
-    got = pool_runner(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])))
+    params = jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order]))
+    got = pool_runner(params)
     _assert_same_episodes(got, ref, enumerate(order))
+    # Another priority (the last episodes take the lanes first): each device's episodes
+    # run in another order, and each result must still come back to its own episode.
+    # (Only the schedule differs, so at most a few solves' iterations, as between widths.)
+    again = pool_runner(params, key=-np.arange(len(order)))
+    _assert_same_episodes(again, ref, enumerate(order), iterations_apart=2)
+    with pytest.raises(ValueError, match=r"key of shape \(5,\), expected \(6,\)"):
+        pool_runner(params, key=np.zeros(5))
 
 
 def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
@@ -635,6 +643,32 @@ def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runn
     _assert_same_episodes(got, ref, [(i, i) for i in range(6)], iterations_apart=2)
     assert ran_shared["lane_passes"] <= 0.8 * ran["lane_passes"], (ran_shared, ran)
     assert ran["lane_passes"] >= int(np.asarray(ref.iterations).sum())
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n_dev=st.integers(1, 4),
+    each=st.integers(1, 12),
+    data=st.data(),
+)
+def test_priority_orders_each_devices_episodes_by_key_and_keeps_its_share(n_dev, each, data):
+    # pool.prioritized: the same episodes on each device (the deal's block), its real ones
+    # (indices below count) by increasing key, ties in the block's order, then its padding
+    # in the block's order. Keys drawn from few values, so that ties occur.
+    E = n_dev * each
+    order = np.asarray(data.draw(st.permutations(range(E))))
+    count = data.draw(st.integers(1, E))
+    key = np.asarray(data.draw(st.lists(st.integers(0, 3), min_size=count, max_size=count)), float)
+    got = pool.prioritized(order, key, count, n_dev)
+    for b, g in zip(order.reshape(n_dev, each), got.reshape(n_dev, each), strict=True):
+        real, pad = [e for e in b if e < count], [e for e in b if e >= count]
+        want = sorted(real, key=lambda e: (key[e], list(b).index(e))) + pad
+        assert g.tolist() == want
+
+
+def test_pool_priority_is_refused_by_name(robot):
+    with pytest.raises(ValueError, match=r"priority 'longest': expected one of rule, deal"):
+        pool.make_pool_runner(robot, _loop_static(robot), (4, 2), priority="longest")
 
 
 _LEADERS = jax.jit(pool._leaders)

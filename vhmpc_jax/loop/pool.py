@@ -73,6 +73,16 @@ CORRECTION_SHARE = 8
 # best of the splits measured at 500 and 2000 episodes (docs/jax.md)
 CLASS_LANES = 1.5
 
+# Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
+# lasts at least as long as its longest episode's iterations, one after another; started
+# late, a long one runs on in a narrow pool after the rest have ended. On the training
+# scenario the longest episodes are those whose rule lengthens the horizon latest (the
+# smallest thresholds: under about 0.35 m they end at the time limit, every other step a
+# long solve): "rule" gives them the lanes first, measured 1.10x episodes/s at batches 500
+# and 2000, 1.01x at 50 (python -m experiments.pool_order, docs/jax.md).
+PRIORITY = "rule"
+PRIORITIES = ("rule", "deal")
+
 
 class Lane(NamedTuple):
     """One lane: its episode's loop, the current step's problem and the solver's iterate."""
@@ -690,6 +700,7 @@ def make_pool_runner(
     share_runs: int | None = None,
     classes: tuple[int, ...] | None = None,
     class_shares: tuple[float, ...] | None = None,
+    priority: str = PRIORITY,
 ):
     """A jit-compiled function: batched EpisodeParams (E, ...) → Trace (E, ...), E episodes
     through ``lanes`` lanes over every device (:func:`pooled`); E is padded with copies of
@@ -697,14 +708,22 @@ def make_pool_runner(
     ``share``: the episodes that differ only in Algorithm 1's parameters share the steps
     they have in common (:func:`run_pool`'s groups, within each device's block), dealt
     to the devices in ``share_runs`` rounds (default: :func:`share_runs`). ``classes``,
-    ``class_shares``: horizon classes (:func:`run_pool`)."""
+    ``class_shares``: horizon classes (:func:`run_pool`). ``priority``: which waiting
+    episodes take a device's idle lanes first (:func:`prioritized`): "rule" (the default:
+    those whose Algorithm 1 lengthens the horizon latest, the smallest k) or "deal" (the
+    deal's own order). The run's ``key`` argument (E,), if given, replaces either: lowest
+    first. The order changes no episode's steps, only when each runs (and the rounding
+    by which differently scheduled pools differ, :func:`run_pool`)."""
+    if priority not in PRIORITIES:
+        raise ValueError(f"make_pool_runner: priority {priority!r}: expected one of {', '.join(PRIORITIES)}")
     jitted, n_dev = pooled(robot, st, lanes, share, classes, class_shares)
 
-    def run(params: EpisodeParams, count: int | None = None, stats: bool = False):
+    def run(params: EpisodeParams, count: int | None = None, stats: bool = False, key=None):
         """The Traces (NumPy arrays) of the first ``count`` episodes (all by default; the
         others are padding that keeps the shape, and the compilation, and costs no lane
         time); ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices,
-        "passes_per_device"})."""
+        "passes_per_device"}); ``key`` (count,): the episodes' priority, lowest first
+        (instead of ``priority``'s)."""
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)
@@ -714,6 +733,13 @@ def make_pool_runner(
         else:
             # episode i to device i mod n, so that each device gets its share of the real ones
             order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)
+        if key is not None:
+            key = np.asarray(key, dtype=float)
+            if key.shape != (count,):
+                raise ValueError(f"make_pool_runner's run: key of shape {key.shape}, expected ({count},)")
+            order = prioritized(order, key, count, n_dev)
+        elif priority == "rule":
+            order = prioritized(order, np.asarray(params.k)[:count], count, n_dev)
         inverse = np.argsort(order)
         params = jax.tree.map(lambda a: a[order], params)
         args = (params, jnp.asarray(order < count))
@@ -744,6 +770,17 @@ def make_pool_runner(
 
     run.jitted = jitted
     return run
+
+
+def prioritized(order: np.ndarray, key: np.ndarray, count: int, n_dev: int) -> np.ndarray:
+    """``order`` (E,) with each device's contiguous block (E / ``n_dev`` episodes) rearranged:
+    its real episodes (indices below ``count``) by increasing ``key`` (count,), ties in
+    the block's order, then its padding. A pool loads the lowest-numbered waiting
+    episodes first, so this is the order in which they take lanes; which device runs
+    which episode is unchanged."""
+    blocks = np.asarray(order).reshape(n_dev, -1)
+    k = np.concatenate([np.asarray(key, dtype=float), np.zeros(blocks.size - count)])
+    return np.concatenate([b[np.lexsort((k[b], b >= count))] for b in blocks])
 
 
 # runs per device of the sharing pool's deal (_alike_blocks): at least SHARE_RUNS, and
