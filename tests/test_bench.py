@@ -100,6 +100,7 @@ def test_sharing_counts_each_horizon_prefix_once(n, fork, copies, seed):
     [
         ("fidelity", ["--solver-option", "tol=small"], "'tol=small'"),  # the bench's parser, reused
         ("bench", ["--share-runs", "0"], "--share-runs 0"),
+        ("bench", ["--priority", "longest"], "argument --priority: invalid choice: 'longest'"),
     ],
 )
 def test_bad_arguments_are_refused_by_name_before_anything_runs(tmp_path, capsys, module, args, message):

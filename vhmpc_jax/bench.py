@@ -186,6 +186,14 @@ def main(argv: list[str] | None = None) -> int:
         help="the lanes' split between the horizon classes, e.g. 2,1 (default: equal)",
     )
     ap.add_argument(
+        "--priority",
+        choices=pool.PRIORITIES,
+        default=pool.PRIORITY,
+        help="which waiting episodes take the pool's idle lanes first: rule (the smallest "
+        "Algorithm 1 k first) or deal (the deal's own order) (vhmpc_jax.loop.pool."
+        "make_pool_runner; default: %(default)s)",
+    )
+    ap.add_argument(
         "--solver-option",
         action="append",
         default=[],
@@ -254,6 +262,7 @@ def _bench(args, overrides: dict) -> int:
             share_runs=args.share_runs,
             classes=args.classes,
             class_shares=args.class_shares,
+            priority=args.priority,
         )
         t0 = time.perf_counter()
         jax.block_until_ready(runner(params, b))  # compiles, then runs once
@@ -363,6 +372,7 @@ def _bench(args, overrides: dict) -> int:
         "pool_shares_steps": not args.no_share,
         "pool_horizon_classes": args.classes,
         "pool_class_shares": args.class_shares,
+        "pool_priority": args.priority,
         "lockstep_episodes_per_s": lock_rates,
         "lockstep_compile_s": lock_compile,
         "mean_steps_per_episode": mean_steps,
