@@ -78,8 +78,9 @@ CLASS_LANES = 1.5
 # late, a long one runs on in a narrow pool after the rest have ended. On the training
 # scenario the longest episodes are those whose rule lengthens the horizon latest (the
 # smallest thresholds: under about 0.35 m they end at the time limit, every other step a
-# long solve): "rule" gives them the lanes first, measured 1.10x episodes/s at batches 500
-# and 2000, 1.01x at 50 (python -m experiments.pool_order, docs/jax.md).
+# long solve): "rule" gives them the lanes first: a third fewer passes and 1.136x the
+# episodes/s at batch 2000, 1.068x at 500, none at 50 (python -m experiments.pool_order,
+# side by side; docs/jax.md).
 PRIORITY = "rule"
 PRIORITIES = ("rule", "deal")
 
@@ -711,8 +712,8 @@ def make_pool_runner(
     ``class_shares``: horizon classes (:func:`run_pool`). ``priority``: which waiting
     episodes take a device's idle lanes first (:func:`prioritized`): "rule" (the default:
     those whose Algorithm 1 lengthens the horizon latest, the smallest k) or "deal" (the
-    deal's own order). The run's ``key`` argument (E,), if given, replaces either: lowest
-    first. The order changes no episode's steps, only when each runs (and the rounding
+    deal's own order). The run's ``key`` argument (one number per real episode), if given,
+    replaces either: lowest first. The order changes no episode's steps, only when each runs (and the rounding
     by which differently scheduled pools differ, :func:`run_pool`)."""
     if priority not in PRIORITIES:
         raise ValueError(f"make_pool_runner: priority {priority!r}: expected one of {', '.join(PRIORITIES)}")
