@@ -666,6 +666,28 @@ def test_priority_orders_each_devices_episodes_by_key_and_keeps_its_share(n_dev,
         assert g.tolist() == want
 
 
+@pytest.mark.parametrize("share", [False, True])
+def test_pool_deals_by_rule_priority_the_smallest_k_first(share, train, robot):
+    # pool.deal, as make_pool_runner runs it: "rule" orders each device's episodes by
+    # Algorithm 1's k, the padding last, each device keeping the deal's episodes; "deal"
+    # keeps the deal's order, and a key replaces either. (The expanded horizons do not
+    # rise with k, so the sharing deal's own order, by expanded horizon first, is not
+    # already the rule's.)
+    base = batched.episode_params(train, robot, None, False, CAP)
+    ks = [0.9, 0.3, 0.7, 0.1, 0.5, 0.2, 0.8, 0.4]
+    bigs = [0.5, 2.5, 1.0, 2.0, 1.5, 3.0, 0.8, 1.2]
+    params = batched.stack([batched.with_rule(base, k, b) for k, b in zip(ks, bigs, strict=True)])
+    plain = pool.deal(params, 7, 2, share, priority="deal")
+    by_k = pool.deal(params, 7, 2, share)
+    assert by_k.tolist() != plain.tolist()
+    for b, p in zip(by_k.reshape(2, 4), plain.reshape(2, 4), strict=True):
+        real = [e for e in b if e < 7]
+        assert sorted(b.tolist()) == sorted(p.tolist())
+        assert b.tolist() == sorted(real, key=lambda e: ks[e]) + [e for e in b if e >= 7]
+    key = -np.arange(7.0)
+    assert pool.deal(params, 7, 2, share, key=key).tolist() == pool.prioritized(plain, key, 7, 2).tolist()
+
+
 def test_pool_priority_is_refused_by_name(robot):
     with pytest.raises(ValueError, match=r"priority 'longest': expected one of rule, deal"):
         pool.make_pool_runner(robot, _loop_static(robot), (4, 2), priority="longest")

@@ -729,18 +729,7 @@ def make_pool_runner(
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)
         E = e + pad
-        if share:
-            order = _alike_blocks(params, count, n_dev, share_runs)
-        else:
-            # episode i to device i mod n, so that each device gets its share of the real ones
-            order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)
-        if key is not None:
-            key = np.asarray(key, dtype=float)
-            if key.shape != (count,):
-                raise ValueError(f"make_pool_runner's run: key of shape {key.shape}, expected ({count},)")
-            order = prioritized(order, key, count, n_dev)
-        elif priority == "rule":
-            order = prioritized(order, np.asarray(params.k)[:count], count, n_dev)
+        order = deal(params, count, n_dev, share, share_runs, priority, key)
         inverse = np.argsort(order)
         params = jax.tree.map(lambda a: a[order], params)
         args = (params, jnp.asarray(order < count))
@@ -771,6 +760,35 @@ def make_pool_runner(
 
     run.jitted = jitted
     return run
+
+
+def deal(
+    params: EpisodeParams,
+    count: int,
+    n_dev: int,
+    share: bool,
+    share_runs: int | None = None,
+    priority: str = PRIORITY,
+    key=None,
+) -> np.ndarray:
+    """The order of the E episodes (``params``, padded to a multiple of ``n_dev``; the first
+    ``count`` real) over the devices' contiguous blocks, as :func:`make_pool_runner` runs
+    them: dealt (sharing: :func:`_alike_blocks`; else episode i to device i mod n), then
+    each block by the priority (``key`` (count,), lowest first, else ``priority``'s)."""
+    E = params.start.shape[0]
+    if share:
+        order = _alike_blocks(params, count, n_dev, share_runs)
+    else:
+        # episode i to device i mod n, so that each device gets its share of the real ones
+        order = np.arange(E).reshape(E // n_dev, n_dev).T.reshape(-1)
+    if key is not None:
+        key = np.asarray(key, dtype=float)
+        if key.shape != (count,):
+            raise ValueError(f"make_pool_runner's run: key of shape {key.shape}, expected ({count},)")
+        return prioritized(order, key, count, n_dev)
+    if priority == "rule":
+        return prioritized(order, np.asarray(params.k)[:count], count, n_dev)
+    return order
 
 
 def prioritized(order: np.ndarray, key: np.ndarray, count: int, n_dev: int) -> np.ndarray:
