@@ -432,3 +432,40 @@ def test_a_resumed_jax_search_finds_in_its_cache_what_the_uninterrupted_one_find
     # ... and the same evaluations, front and hypervolume as the uninterrupted run
     assert np.array_equal(got.history, ref.history, equal_nan=True)
     assert np.array_equal(got.pop_F, ref.pop_F) and np.array_equal(got.hypervolume, ref.hypervolume)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.integers(0, 6), min_size=1, max_size=5).filter(lambda sizes: sum(sizes) > 0),
+    st.floats(-1e6, 1e6, allow_nan=False, width=32),
+    st.integers(0, 2**32 - 1),
+)
+def test_evaluations_file_written_generation_by_generation_is_numpys_whole_file(sizes, scale, seed):
+    # The file is formatted a generation at a time; it must read, byte for byte, as the
+    # whole history formatted at once by np.savetxt (the format it had before) after
+    # every generation, whatever the values (integral columns, wide floats, empty steps).
+    import tempfile
+
+    from vhmpc_jax.tune.search import EvaluationsFile
+
+    rng = np.random.default_rng(seed)
+    fmt = ["%d", "%d", "%.10g", "%d"] + ["%.10g"] * (len(COLUMNS) - 3)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d)
+        f = EvaluationsFile(out)
+        history = np.zeros((0, len(COLUMNS)))
+        for g, n in enumerate(sizes):
+            rows = rng.normal(size=(n, len(COLUMNS))) * scale
+            rows[:, 0], rows[:, 2] = g, rng.integers(2, 21, n)
+            history = np.concatenate([history, rows])
+            f.write(history)
+            header = ",".join(("index", *COLUMNS))
+            if len(history):
+                whole = np.column_stack([np.arange(len(history)), history])
+                np.savetxt(out / "ref.csv", whole, delimiter=",", header=header, comments="", fmt=fmt)
+            else:  # (np.savetxt refuses an empty table with these formats)
+                (out / "ref.csv").write_text(header + "\n")
+            assert (out / "evaluations.csv").read_bytes() == (out / "ref.csv").read_bytes()
+        with pytest.raises(ValueError, match="shrank"):
+            f.write(history[:-1])  # not the same run's history: refused, the file kept
+        assert (out / "evaluations.csv").read_bytes() == (out / "ref.csv").read_bytes()

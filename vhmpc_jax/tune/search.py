@@ -201,15 +201,32 @@ def best_under(F: np.ndarray, safe_threshold: float) -> float:
     return float(F[ok, 0].min()) if ok.any() else float("nan")
 
 
-def write_evaluations(st: State, out: Path) -> Path:
-    path = out / "evaluations.csv"
-    tmp = path.with_suffix(".csv.tmp")
-    header = ",".join(("index", *COLUMNS))
-    rows = np.column_stack([np.arange(len(st.history)), st.history]) if len(st.history) else np.zeros((0, 1))
-    fmt = ["%d", "%d", "%.10g", "%d"] + ["%.10g"] * (len(COLUMNS) - 3)
-    np.savetxt(tmp, rows, delimiter=",", header=header, comments="", fmt=fmt)
-    tmp.replace(path)
-    return path
+class EvaluationsFile:
+    """``out/evaluations.csv``: every evaluation so far, one row each, rewritten whole after
+    each generation through a temporary file (a kill never leaves a torn file). The rows are
+    formatted once, when they are new: formatting the whole history again at every
+    generation grows with the square of the generations (7 s of the paper's 10,050-evaluation
+    search under cProfile)."""
+
+    FMT = ["%d", "%d", "%.10g", "%d"] + ["%.10g"] * (len(COLUMNS) - 3)
+
+    def __init__(self, out: Path):
+        self.path = out / "evaluations.csv"
+        self._lines = [",".join(("index", *COLUMNS))]
+        self._rows = 0
+
+    def write(self, history: np.ndarray) -> Path:
+        """Write the file for ``history`` (rows (n, len(COLUMNS))), whose first rows are
+        those of the previous call's."""
+        if len(history) < self._rows:
+            raise ValueError(f"{self.path}: the history shrank from {self._rows} to {len(history)} rows")
+        row = ",".join(self.FMT)
+        self._lines += [row % (i, *r) for i, r in enumerate(history[self._rows :], start=self._rows)]
+        self._rows = len(history)
+        tmp = self.path.with_suffix(".csv.tmp")
+        tmp.write_text("\n".join(self._lines) + "\n")
+        tmp.replace(self.path)
+        return self.path
 
 
 def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, evaluator=None) -> State:
@@ -253,6 +270,7 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
         evaluator = make_evaluator(cfg, cfg.population)
     if st.evaluator is not None:
         evaluator.restore(*st.evaluator, where=str(out / CHECKPOINTS / str(st.generation)))
+    evaluations = EvaluationsFile(out)
     bar = tqdm(
         total=cfg.generations + 1,
         initial=st.generation + 1,
@@ -283,7 +301,7 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
             st.generation, st.eval_s = g, st.eval_s + dt
             st.evaluator = evaluator.state()
             ckpt.save(st)
-            write_evaluations(st, out)
+            evaluations.write(st.history)
             bar.update(1)
             bar.set_postfix(
                 evals_per_s=f"{len(X) * len(cfg.scenarios) / dt:.2f}",
@@ -296,5 +314,5 @@ def run_search(cfg: TuneConfig, out: Path, resume: bool, progress: bool = True, 
         ckpt.close()
         if own:
             evaluator.close()
-    write_evaluations(st, out)
+    evaluations.write(st.history)
     return st
