@@ -27,7 +27,7 @@ tune-paper: $(STAMP)
 ## The default test suite (slow tests excluded), one worker per core up to 4 (pytest-xdist):
 ## 11 to 14 min on the 2-core development machine (the README's Tests section). A plain `pytest` runs it in one process.
 test: $(STAMP)
-	$(PY) -m pytest -n auto --maxprocesses 4
+	$(PY) -m pytest -n auto --maxprocesses 4 --dist loadgroup
 
 ## Only the slow tests (real-time closed loops, a wall-clock deploy, the policy kill-and-resume; about 8 minutes).
 test-slow: $(STAMP)

@@ -146,9 +146,11 @@ from vhmpc_jax.config import CONFIG_DIR
 from vhmpc_jax.policy.train import Simulator, load_policy, load_policy_config, params_of, train
 
 cfg = load_policy_config(CONFIG_DIR / "policy" / "demo.toml")
-if SMALL:  # two short episodes, two steps: what the test suite can afford
-    short = lambda ss: tuple(dataclasses.replace(s, time_limit=5.0) for s in ss[:2])
-    cfg = dataclasses.replace(cfg, train=short(cfg.train), heldout=short(cfg.heldout), steps=2, weights=(0.5,))
+if SMALL:  # two short episodes, two steps, an 8-unit MLP: the shapes of tests/test_policy.py,
+    # so the test suite compiles these closed loops once for both
+    short = lambda ss: tuple(dataclasses.replace(s, time_limit=6.0) for s in ss[:2])
+    cfg = dataclasses.replace(cfg, train=short(cfg.train), heldout=short(cfg.heldout), steps=2, weights=(0.5,),
+                              hidden=(8,))
 else:
     cfg = dataclasses.replace(cfg, weights=(0.5,))
 out = Path("runs/notebook_policy")

@@ -3,7 +3,11 @@
 Everything runs on loopback UDP with real sockets and real subprocesses; every wait is
 bounded. Most closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the
 wall clock: 60 s of the real-world scenario in about 6 s); latency, the watchdog and the
-controller's keepalive are in robot time on both sides.
+controller's keepalive are in robot time on both sides. The runs that must reach the goal
+without touching an obstacle use ``--time-scale 5`` (GOAL_SCALE): at 10 a 90 ms stall of a
+busy test machine (measured in a default suite, 2026-12-19) is 0.9 s of robot time, an
+overrun of almost two periods on an old command, which once took the robot 8 mm into an
+obstacle's collision tolerance; at 5 such a stall stays inside one period.
 """
 
 from __future__ import annotations
@@ -129,6 +133,9 @@ def _key_file(tmp_path) -> str:
     return str(path)
 
 
+GOAL_SCALE = "5"  # the --time-scale of the runs that must reach the goal (see the module notes)
+
+
 def _sim(port, key_file, tmp_path, *extra, duration=60.0, scale="10"):
     stats = tmp_path / f"sim_{port}.json"
     cmd = [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", REAL_SCENARIO]
@@ -154,10 +161,13 @@ def _stop(proc) -> None:
 @pytest.mark.parametrize("impair", [(), ("--loss", "0.1", "--latency-ms", "30", "--seed", "3")])
 def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
     key_file, port = _key_file(tmp_path), _free_port()
-    sim, stats = _sim(port, key_file, tmp_path, *impair)
+    sim, stats = _sim(port, key_file, tmp_path, *impair, scale=GOAL_SCALE)
     try:
         run = subprocess.run(
-            _deploy(port, key_file, tmp_path / "log"), capture_output=True, text=True, timeout=120
+            _deploy(port, key_file, tmp_path / "log", scale=GOAL_SCALE),
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
     finally:
         _stop(sim)
@@ -442,19 +452,19 @@ def test_ros_link_speaks_rosbridge_over_a_websocket():
 
 
 def test_deploy_drives_a_robot_through_rosbridge_to_the_goal(tmp_path):
-    """The deploy CLI with --link ros:// against the rosbridge stand-in's unicycle, 10× robot time."""
+    """The deploy CLI with --link ros:// against the rosbridge stand-in's unicycle, 5× robot time."""
     from rosbridge_stand_in import RosbridgeStandIn
 
     from vhmpc_jax.config import load_robot, load_scenario
     from vhmpc_jax.metrics import min_clearance
 
     scenario, robot = load_scenario(REAL_SCENARIO), load_robot(REAL_ROBOT)
-    bridge = RosbridgeStandIn(start=scenario.start, pose="/odom", scale=10.0)
+    bridge = RosbridgeStandIn(start=scenario.start, pose="/odom", scale=float(GOAL_SCALE))
     poses = []
     try:
         cmd = [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", REAL_ROBOT, "--scenario", REAL_SCENARIO,
                "--link", f"ros://127.0.0.1:{bridge.port}?pose=/odom&pose_type=nav_msgs/Odometry",
-               "--log", str(tmp_path / "log"), "--time-scale", "10"]  # fmt: skip
+               "--log", str(tmp_path / "log"), "--time-scale", GOAL_SCALE]  # fmt: skip
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while proc.poll() is None:
             poses.append(list(bridge.state))

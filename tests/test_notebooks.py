@@ -30,7 +30,17 @@ def test_notebooks_are_stored_without_outputs_and_match_their_generator(tmp_path
         assert [c.source for c in nb.cells] == [src for _, src in cells]
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+# A notebook that compiles a test module's closed loops runs on that module's xdist worker
+# (`make test` distributes by group), after or before it: the second finds the programs in
+# the session's compilation cache (tests/conftest.py) instead of compiling them alongside.
+GROUPS = {"03_tuning.ipynb": "tune_jax", "04_policy.ipynb": "policy"}
+CASES = [
+    pytest.param(p, marks=[pytest.mark.xdist_group(GROUPS[p.name])] if p.name in GROUPS else [])
+    for p in NOTEBOOKS
+]
+
+
+@pytest.mark.parametrize("path", CASES, ids=lambda p: p.name)
 def test_notebook_executes(path, tmp_path, monkeypatch):
     # Run in a scratch directory (the notebooks write under runs/) at small sizes.
     monkeypatch.setenv("VHMPC_NOTEBOOK_SMALL", "1")

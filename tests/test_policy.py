@@ -34,6 +34,10 @@ from vhmpc_jax.policy.train import (
     train,
 )
 
+# One xdist worker runs this module and notebooks/04_policy.ipynb (the same shapes): the
+# module fixtures' Simulators compile once, and the notebook's closed loops are cached.
+pytestmark = pytest.mark.xdist_group("policy")
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 

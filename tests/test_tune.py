@@ -27,6 +27,12 @@ TUNE = ROOT / "configs" / "tune"
 SMALL = dict(population=4, generations=2, solver="ipopt", workers=1)
 
 
+# The JAX evaluator's tests at population 4 and notebooks/03_tuning.ipynb compile one
+# program: one xdist worker runs them (`make test` distributes by group), so the first
+# compiles it and the others find it in the session's compilation cache (tests/conftest.py).
+TUNE_JAX = pytest.mark.xdist_group("tune_jax")
+
+
 def _cfg(**kw):
     return load_tune_config(TUNE / "demo.toml").with_overrides(**(SMALL | kw))
 
@@ -215,6 +221,7 @@ def test_grid_front_dominates_or_equals_the_nsga_front(tmp_path):
         assert np.any(np.all(G <= f + tol, axis=1)), (f, G)
 
 
+@TUNE_JAX
 def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
     out = tmp_path / "e2e"
     proc = subprocess.run(_tune(out, 1), capture_output=True, text=True, timeout=900)
@@ -348,6 +355,7 @@ def test_robust_mode_evaluates_every_scenario_of_a_set(tmp_path):
     assert np.allclose(F, st_.history[:, 3:5])  # worst over both fields, as recorded
 
 
+@TUNE_JAX
 def test_jax_evaluator_keeps_one_batch_shape_and_padding_does_not_change_results():
     from vhmpc_jax.tune.evaluate import JaxEvaluator
 
@@ -360,6 +368,7 @@ def test_jax_evaluator_keeps_one_batch_shape_and_padding_does_not_change_results
     assert np.array_equal(F3, F4[:3])
 
 
+@TUNE_JAX
 def test_jax_evaluator_takes_episodes_already_run_from_its_cache_and_runs_the_others():
     from vhmpc_jax.tune.evaluate import JaxEvaluator
 
@@ -406,6 +415,7 @@ class _Dies:
         return {}
 
 
+@TUNE_JAX
 def test_a_resumed_jax_search_finds_in_its_cache_what_the_uninterrupted_one_finds(tmp_path):
     # The JAX evaluator's result for an episode depends at rounding level on the batch it
     # ran in, and its cache gives the first run's: a resumed search must start with the
