@@ -234,6 +234,16 @@ def test_one_trace_serves_every_horizon_obstacle_layout_and_constraint_kind(trai
     assert traces == 1
 
 
+# Problems per open-loop batch, the last repeated up to it: every open-loop test that
+# solves with the default options (and the same vmap) runs one compiled program.
+OPEN_LOOP_BATCH = 10
+
+
+def _padded(probs: list, size: int = OPEN_LOOP_BATCH) -> list:
+    assert 0 < len(probs) <= size, len(probs)
+    return probs + probs[-1:] * (size - len(probs))
+
+
 def _ipopt_problems(scenario, robot, n, cbf, every):
     """Problems along IPOPT's own closed loop, each with the warm start IPOPT used."""
     ep = run_episode(scenario, robot, ControllerSpec(n, cbf=cbf))
@@ -254,7 +264,8 @@ def test_open_loop_solutions_agree_with_ipopt(train, evaluation, robot):
     # violation 1 mm, first control 0.02) on a small sample: every problem must meet the
     # gap and violation bounds, and the first control must agree in all but one.
     opt = jaxmpc.Options()
-    # One compilation for all three configurations: everything but the options is traced.
+    # One compilation for all three configurations (everything but the options is traced,
+    # each batch padded to OPEN_LOOP_BATCH), the monotone-barrier test's default one too.
     solve_batch = jax.jit(
         jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
     )
@@ -264,10 +275,11 @@ def test_open_loop_solutions_agree_with_ipopt(train, evaluation, robot):
         obs = _obs(scenario)
         goal = jnp.asarray(scenario.goal)
         probs = _ipopt_problems(scenario, robot, n, cbf, every=25)
-        x0 = jnp.asarray(np.array([p[0] for p in probs]))
-        U0 = np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs])
+        batch = _padded(probs)
+        x0 = jnp.asarray(np.array([p[0] for p in batch]))
+        U0 = np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in batch])
         sol = solve_batch(w, obs, x0, goal, jnp.int32(n), jnp.asarray(U0), jnp.zeros((N_MAX, CAP)), opt)
-        for i, (_, _, res) in enumerate(probs):
+        for i, (_, _, res) in enumerate(probs):  # the distinct problems
             Xr = np.vstack([res.plan.X, np.repeat(res.plan.X[-1:], N_MAX - n, 0)])
             Ur = np.vstack([res.plan.U, np.zeros((N_MAX - n, 2))])
             j_ref = float(jaxmpc.objective(w, jnp.asarray(Xr), jnp.asarray(Ur), goal, n))
@@ -305,10 +317,9 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     assert default.mu_strategy == "monotone" and default.tol == 1e-6
     configs = ((train, 6, False), (evaluation, 12, True))
     cases = [(sc, n, cbf, _ipopt_problems(sc, robot, n, cbf, every=20)) for sc, n, cbf in configs]
-    size = max(len(c[3]) for c in cases)  # one batch size (the last problem repeated): one compilation
-    for scenario, n, cbf, probs in cases:
+    for scenario, n, cbf, probs in cases:  # one batch size (the last problem repeated): one compilation
         w = batched.weights(robot, robot.cbf_gamma if cbf else 1.0)
-        probs = probs + probs[-1:] * (size - len(probs))
+        probs = _padded(probs)
         x0 = jnp.asarray(np.array([p[0] for p in probs]))
         U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
         args = (w, _obs(scenario), x0, jnp.asarray(scenario.goal), jnp.int32(n), U0, jnp.zeros((N_MAX, CAP)))
