@@ -93,13 +93,13 @@ def test_masked_problem_equals_the_unpadded_one_for_every_horizon(evaluation, ro
 _AUTODIFF = {}
 
 
-def _autodiff_reference(robot, scenario):
+def _autodiff_reference(robot):
     """c, J, ∇f and the Lagrangian's Hessian by differentiating through the whole rollout
-    (``tau``: the relaxed horizon's temperature, static; 0 gives the hard masks)."""
+    (``tau``: the relaxed horizon's temperature, static; 0 gives the hard masks). The
+    obstacles and the goal are arguments: both scenarios share the compilations."""
 
-    def ref(gamma, x0, n, U, z, tau):
+    def ref(gamma, obs, goal, x0, n, U, z, tau):
         w = batched.weights(robot, gamma)
-        obs, goal = _obs(scenario), jnp.asarray(scenario.goal)
         m, _ = jaxmpc.masks(n, N_MAX, tau)
         act = jaxmpc.activity(m, obs.valid).reshape(-1)
 
@@ -116,11 +116,11 @@ def _autodiff_reference(robot, scenario):
         hess = jax.hessian(lambda v: f(v) - jnp.dot(zz, g(v)))(u)
         return g(u), jax.jacfwd(g)(u), f(u), jax.grad(f)(u), hess
 
-    def fast(gamma, x0, n, U, z, tau):
+    def fast(gamma, obs, goal, x0, n, U, z, tau):
         w = batched.weights(robot, gamma)
-        return jaxmpc.derivatives(w, _obs(scenario), x0, jnp.asarray(scenario.goal), n, U, z, tau)
+        return jaxmpc.derivatives(w, obs, x0, goal, n, U, z, tau)
 
-    return jax.jit(ref, static_argnums=5), jax.jit(fast, static_argnums=5)
+    return jax.jit(ref, static_argnums=7), jax.jit(fast, static_argnums=7)
 
 
 @settings(max_examples=40, deadline=None)
@@ -139,17 +139,19 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
     # sensitivities; they must be the derivatives of the whole problem, with hard masks
     # and relaxed ones (tolerance: float64 rounding of sums over 20 stages).
     scenario = evaluation if which else train
-    if scenario.name not in _AUTODIFF:
-        _AUTODIFF[scenario.name] = _autodiff_reference(robot, scenario)
-    ref, fast = _AUTODIFF[scenario.name]
+    if "jit" not in _AUTODIFF:
+        _AUTODIFF["jit"] = _autodiff_reference(robot)
+    ref, fast = _AUTODIFF["jit"]
+    obs, goal = _obs(scenario), jnp.asarray(scenario.goal)
     rng = np.random.default_rng(seed)
     x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
     U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
     z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
     gamma = robot.cbf_gamma if cbf else 1.0
     tau, nu = (0.7, n - 0.3) if relaxed else (0.0, n)
-    d = fast(gamma, x0, nu, U, z, tau)
-    for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), ref(gamma, x0, nu, U, z, tau), strict=True):
+    d = fast(gamma, obs, goal, x0, nu, U, z, tau)
+    want_all = ref(gamma, obs, goal, x0, nu, U, z, tau)
+    for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), want_all, strict=True):
         scale = 1.0 + float(jnp.max(jnp.abs(want)))
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
