@@ -1,0 +1,113 @@
+"""The deploy loop against the simulated robot while other processes burn the CPU.
+
+    python -m experiments.deploy_under_load [--burners 3] [--runs 3] [--scales 10,5] [--out DIR]
+
+``--time-scale K`` runs the robot's clock K times faster than the wall clock, so a stall
+of the host (a busy CI machine) costs K times as much robot time: a solve longer than the
+wall period T/K is an overrun, and the robot drives on an old command meanwhile. This
+runs ``vhmpc_jax.robot_sim`` and ``vhmpc_jax.deploy`` on loopback (the real-world scenario
+and robot) at each scale while ``--burners`` processes spin, and prints per run the exit
+code, overruns, the longest solve and the robot's true minimum clearance over every
+physics tick. It is why the deploy tests that must reach the goal run at 5x, not 10x
+(tests/test_deploy.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import multiprocessing as mp
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from vhmpc_jax.config import CONFIG_DIR
+
+ROBOT = str(CONFIG_DIR / "robot" / "paper_real.toml")
+SCENARIO = str(CONFIG_DIR / "scenarios" / "paper_real.toml")
+KEY = bytes(range(100, 132))
+
+
+def _burn() -> None:
+    x = 0
+    while True:
+        x += 1
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_once(scale: str, d: Path) -> dict:
+    d.mkdir(parents=True, exist_ok=True)
+    key = d / "link.key"
+    key.write_text(KEY.hex())
+    port = _free_port()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", SCENARIO,
+         "--key-file", str(key), "--time-scale", scale, "--duration", str(600 / float(scale)),
+         "--stats", str(d / "sim.json")],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        time.sleep(0.8)  # bound its socket
+        run = subprocess.run(
+            [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", ROBOT, "--scenario", SCENARIO,
+             "--link", f"udp://127.0.0.1:{port}", "--key-file", str(key), "--log", str(d / "log"),
+             "--time-scale", scale],
+            capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+    finally:
+        sim.terminate()
+        sim.wait(timeout=30)
+    summary = json.loads((d / "log" / "summary.json").read_text())
+    robot = json.loads((d / "sim.json").read_text())
+    with open(d / "log" / "deploy.csv") as fh:
+        solves = [float(r["solve_ms"]) for r in csv.DictReader(fh) if float(r["solve_ms"]) > 0]
+    return {
+        "time_scale": float(scale),
+        "exit_code": run.returncode,
+        "solves": summary["solves"],
+        "overruns": summary["overruns"],
+        "longest_solve_ms": round(max(solves), 1),
+        "wall_period_ms": round(500.0 / float(scale), 1),
+        "min_true_clearance_m": round(robot["min_clearance"], 4),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m experiments.deploy_under_load", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--burners", type=int, default=3, help="CPU-burning processes beside the run")
+    ap.add_argument("--runs", type=int, default=3, help="runs per time scale")
+    ap.add_argument("--scales", default="10,5", help="comma-separated --time-scale values")
+    ap.add_argument("--out", type=Path, default=None, help="where the runs' logs and results.json go")
+    args = ap.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix="deploy-under-load-"))
+    burners = [mp.Process(target=_burn, daemon=True) for _ in range(args.burners)]
+    for b in burners:
+        b.start()
+    results = []
+    try:
+        for i in range(args.runs):
+            for scale in args.scales.split(","):
+                r = run_once(scale.strip(), out / f"x{scale.strip()}_{i}")
+                print(json.dumps(r), flush=True)
+                results.append(r)
+    finally:
+        for b in burners:
+            b.terminate()
+    (out / "results.json").write_text(json.dumps({"burners": args.burners, "runs": results}, indent=1))
+    print(f"-> {out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
