@@ -18,6 +18,7 @@ import argparse
 import csv
 import json
 import multiprocessing as mp
+import secrets
 import socket
 import subprocess
 import sys
@@ -29,7 +30,6 @@ from vhmpc_jax.config import CONFIG_DIR
 
 ROBOT = str(CONFIG_DIR / "robot" / "paper_real.toml")
 SCENARIO = str(CONFIG_DIR / "scenarios" / "paper_real.toml")
-KEY = bytes(range(100, 132))
 
 
 def _burn() -> None:
@@ -47,7 +47,7 @@ def _free_port() -> int:
 def run_once(scale: str, d: Path) -> dict:
     d.mkdir(parents=True, exist_ok=True)
     key = d / "link.key"
-    key.write_text(KEY.hex())
+    key.write_text(secrets.token_bytes(32).hex())  # a fresh link key per run
     port = _free_port()
     sim = subprocess.Popen(
         [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", SCENARIO,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -90,9 +92,7 @@ def test_masked_problem_equals_the_unpadded_one_for_every_horizon(evaluation, ro
         assert act[:n, :3].all() and not act[n:].any() and not act[:, 3].any()
 
 
-_AUTODIFF = {}
-
-
+@functools.cache  # one pair of jitted functions for the robot: its compilations are reused
 def _autodiff_reference(robot):
     """c, J, ∇f and the Lagrangian's Hessian by differentiating through the whole rollout
     (``tau``: the relaxed horizon's temperature, static; 0 gives the hard masks). The
@@ -139,9 +139,7 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
     # sensitivities; they must be the derivatives of the whole problem, with hard masks
     # and relaxed ones (tolerance: float64 rounding of sums over 20 stages).
     scenario = evaluation if which else train
-    if "jit" not in _AUTODIFF:
-        _AUTODIFF["jit"] = _autodiff_reference(robot)
-    ref, fast = _AUTODIFF["jit"]
+    ref, fast = _autodiff_reference(robot)
     obs, goal = _obs(scenario), jnp.asarray(scenario.goal)
     rng = np.random.default_rng(seed)
     x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
