@@ -129,7 +129,7 @@ def inertia_counts(robot, st, p, lanes0, passes: int):
     """Per pass from ``lanes0``: the number of busy lanes whose Newton system is indefinite."""
 
     def indefinite(p, ln):
-        return ln.busy & ~pool._lane_system(robot, st, p, ln)[1].pd0
+        return ln.busy & ~pool._lane_system(robot, st, p, ln)[1].definite
 
     needs = jax.jit(jax.vmap(indefinite))
     step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])

@@ -15,8 +15,8 @@ def test_solver_options_are_parsed_as_their_fields_types():
     items = ["warm_box_duals=false", "iters=12", "tol=1e-6", "mu0_warm=1e-4", "alphas=1,0.5"]
     got = solver_options(items)
     assert got == {"warm_box_duals": False, "iters": 12, "tol": 1e-6, "mu0_warm": 1e-4, "alphas": (1.0, 0.5)}
-    want = {"mu_strategy": "fixed", "mu0_warm": None}
-    assert solver_options(["mu_strategy=fixed", "mu0_warm=none"]) == want
+    want = {"mu_strategy": "fixed", "mu0_warm": None, "inertia_test": "floor"}
+    assert solver_options(["mu_strategy=fixed", "mu0_warm=none", "inertia_test=floor"]) == want
     # a tuple of ints stays ints (first_definite's group sizes index arrays)
     groups = solver_options(["inertia_groups=36,16"])["inertia_groups"]
     assert groups == (36, 16) and all(type(g) is int for g in groups)
@@ -30,6 +30,8 @@ def test_solver_options_are_parsed_as_their_fields_types():
         ("iters", "KEY=VALUE"),
         ("warm_box_duals=maybe", "warm_box_duals expects a bool"),
         ("iters=ten", "iters expects a int"),
+        ("inertia_test=exact", "inertia_test expects one of ipopt, floor"),
+        ("mu_strategy=adaptive", "mu_strategy expects one of monotone, fixed"),
     ],
 )
 def test_bad_solver_options_are_refused_by_name(item, message):

@@ -201,6 +201,71 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
         assert np.allclose(np.asarray(dU).reshape(-1), want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
 
 
+@jax.jit
+def _newton_steps(w, obs, x0, goal, n, u, s, z, mu):
+    """The Newton step Δu of one problem by each linear solver under each inertia test
+    ({(test, solver): Δu}) and the smallest eigenvalue of its condensed system K."""
+    steps = {}
+    for test in jaxmpc.CHOICES["inertia_test"]:
+        for solver in jaxmpc.CHOICES["linear_solver"]:
+            opt = jaxmpc.Options(linear_solver=solver, inertia_test=test)
+            steps[test, solver] = jaxmpc._Problem(w, obs, x0, goal, n, opt, N_MAX).newton(u, s, z, mu)[2]
+    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(linear_solver="dense"), N_MAX)
+    d = pb.linearize(u, z)[3]
+    eye = jnp.eye(2 * N_MAX)
+    J = jnp.concatenate([d.J, eye, -eye])
+    K = d.hess_l + J.T @ ((z / s)[:, None] * J)
+    return steps, jnp.linalg.eigvalsh(K)[0]
+
+
+def test_riccati_inertia_tests_decide_as_the_dense_system(evaluation, robot):
+    # The Riccati step must take the dense method's decision under each inertia test
+    # (Options.inertia_test): where K is positive definite, "ipopt" solves K Δu = r
+    # unshifted (IPOPT's first trial) and "floor" shifts by max(0, reg − λ_min); where it
+    # is indefinite both take the corrected step. Drawn interior-point iterates of the
+    # evaluation scenario, every horizon; tolerance 1e-8 relative: rounding of the two
+    # factorisations of a system whose condition number stays below about 1e6 here. (The
+    # Riccati correction brackets λ_min to 1/16 of its grid cell where the dense method
+    # takes it exactly, so on indefinite systems only each solver's two tests are compared.)
+    w = batched.weights(robot, 1.0)
+    obs, goal = _obs(evaluation), jnp.asarray(evaluation.goal)
+    rng = np.random.default_rng(0)
+    rows = N_MAX * CAP + 4 * N_MAX
+    kinds = {"definite": 0, "near singular": 0, "indefinite": 0}
+    for draw in range(45):
+        # a third anywhere, with duals up to ten times central (mostly indefinite); the
+        # others near the goal at small controls, at a large μ (definite) or at μ ≈ 1e-10,
+        # where the padded stages' only curvature, the box barrier's, is about 1e-10
+        near = draw % 3 != 0
+        spread = 0.3 if near else 3.0
+        x0 = jnp.asarray([*(np.asarray(evaluation.goal[:2]) + rng.uniform(-spread, spread, 2)), rng.uniform(-3, 3)])
+        u = jnp.asarray(rng.uniform(-1, 1, size=2 * N_MAX) * np.tile([0.45, 1.5], N_MAX) * (0.05 if near else 1.0))
+        s = jnp.asarray(10.0 ** rng.uniform(-3, 0, size=rows) if not near else rng.uniform(0.4, 1.0, size=rows))
+        mu = 10.0 ** (rng.uniform(-9, -2) if not near else (-1.0 if draw % 3 == 1 else -10.0))
+        z = jnp.asarray(mu / np.asarray(s) * 10.0 ** rng.uniform(-1, 1, size=rows))
+        n = int(rng.integers(1, N_MAX + 1)) if not near else int(rng.integers(1, N_MAX))
+        steps, lmin = _newton_steps(w, obs, x0, goal, n, u, s, z, mu)
+        steps = {key: np.asarray(v) for key, v in steps.items()}
+        lmin = float(lmin)
+
+        def same(a, b):
+            return np.allclose(steps[a], steps[b], rtol=1e-8, atol=1e-8 * np.abs(steps[b]).max())
+
+        assert same(("ipopt", "riccati"), ("ipopt", "dense")) or lmin <= 0.0
+        if lmin > 1e-6:  # both tests: no shift
+            kinds["definite"] += 1
+            assert same(("floor", "riccati"), ("ipopt", "dense"))
+            assert same(("floor", "dense"), ("ipopt", "dense"))
+        elif lmin > 0.0:  # "floor" shifts by about reg, "ipopt" not at all
+            kinds["near singular"] += 1
+            assert not same(("floor", "dense"), ("ipopt", "dense"))
+        else:
+            kinds["indefinite"] += 1
+            assert same(("floor", "riccati"), ("ipopt", "riccati"))
+            assert same(("floor", "dense"), ("ipopt", "dense"))
+    assert min(kinds.values()) > 0, kinds  # the draws reach every branch
+
+
 _stage_model = jax.jit(jaxmpc.stage_model)
 _riccati = jax.jit(lambda Q, sm, delta: jaxmpc.riccati(sm.A, sm.B, Q, sm.gy, sm.HN, sm.gN, delta))
 # Jitted once: called eagerly, each call's scans would be traced and compiled anew
@@ -602,7 +667,7 @@ def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, t
     lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
 
     def indefinite(p, ln):
-        return ~pool._lane_system(robot, st_, p, ln)[1].pd0
+        return ~pool._lane_system(robot, st_, p, ln)[1].definite
 
     needs = jax.jit(jax.vmap(indefinite))
     passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])

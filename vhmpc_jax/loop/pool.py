@@ -127,7 +127,7 @@ def correction_width(lanes: int) -> int:
 
 def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """A lane's iteration up to its Newton system: (:class:`jaxmpc.Linearized`,
-    :class:`jaxmpc.RiccatiSystem`); ``~system.pd0``: the system needs the inertia correction."""
+    :class:`jaxmpc.RiccatiSystem`); ``~system.definite``: the system needs the inertia correction."""
     pb = _problem(Loop(robot, st, p), lane.c, lane.q)
     lin = jaxmpc._linearized(pb, lane.it)
     return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lane.it.z, lin.mu)
@@ -145,9 +145,9 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
-    need = lane.busy & ~sys.pd0
+    need = lane.busy & ~sys.definite
     L, W = need.shape[0], correction_width(need.shape[0])
-    plain = (sys.Ks[:, 1], sys.ks[:, 1])  # where no lane needs it: the unshifted gains, unused
+    plain = (sys.K, sys.k)  # where no lane needs it: the test's gains, unused
     every = jax.vmap(lambda *a: jaxmpc.corrected_gains(opt, *a))
 
     def gathered():

@@ -424,6 +424,14 @@ def lq_forward(K, k, A, B):
     return xs, us
 
 
+# The values each string field of :class:`Options` takes (the bench's --solver-option checks them).
+CHOICES = {
+    "mu_strategy": ("monotone", "fixed"),
+    "linear_solver": ("riccati", "dense"),
+    "inertia_test": ("ipopt", "floor"),
+}
+
+
 class Options(NamedTuple):
     """Static settings of the primal-dual interior-point solver (:func:`solve`)."""
 
@@ -486,6 +494,12 @@ class Options(NamedTuple):
     # each grid searched in two rounds of recursions (first_definite): the group sizes of
     # the coarse and the fine grid; a size ≥ the grid's tests it in one round
     inertia_groups: tuple[int, int] = (6, 4)
+    # The inertia test of a Newton step: "ipopt" (the default since 2026-12-19), IPOPT's
+    # first trial: no shift where the system K is positive definite (one Riccati
+    # recursion, at 0); "floor", the rule before: a shift of max(0, reg − λ_min) where K
+    # is positive definite (three recursions, at −reg, 0 and reg). An indefinite (or
+    # singular) K is shifted by reg_indefinite − λ_min under both (corrected_gains).
+    inertia_test: str = "ipopt"
     # Name of the vmap axis the solve runs under, if any: the bracketing of λ_min (needed in
     # in rare iterations) then runs only when some problem of the batch needs it.
     batch_axis: str | None = None
@@ -562,15 +576,14 @@ def _solution(pb: _Problem, u, z, its, residual=0.0) -> Solution:
 
 
 class RiccatiSystem(NamedTuple):
-    """One Newton step's LQ system (the barrier's stage blocks) and its Riccati recursions
-    at the shifts (−reg, 0, reg)."""
+    """One Newton step's LQ system (the barrier's stage blocks) and the gains of its
+    inertia test (:attr:`Options.inertia_test`)."""
 
     Q: jax.Array  # (N, 5, 5) stage blocks: the Lagrangian's Hessian plus the barrier's
     q: jax.Array  # (N, 5)
-    Ks: jax.Array  # (3, N, 2, 3) the gains at the three shifts
-    ks: jax.Array  # (3, N, 2)
-    pd_reg: jax.Array  # () bool: K − reg·I is positive definite
-    pd0: jax.Array  # () bool: K is
+    K: jax.Array  # (N, 2, 3) the gains where the system needs no inertia correction
+    k: jax.Array  # (N, 2)
+    definite: jax.Array  # () bool: K is positive definite (else corrected_gains applies)
 
 
 def corrected_gains(opt: Options, A, B, Q, q, HN, gN):
@@ -679,6 +692,9 @@ class _Problem:
         # (eigvalsh's derivative is undefined at the repeated eigenvalues of padded stages).
         if plain:
             shift = opt.reg
+        elif opt.inertia_test == "ipopt":
+            lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
+            shift = jnp.where(lmin <= 0.0, opt.reg_indefinite - lmin, 0.0)
         else:
             lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
             shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
@@ -689,9 +705,9 @@ class _Problem:
 
     def _riccati_step(self, sm: StageModel, gu, s, z, mu, plain):
         """The Newton step by the Riccati recursion over the stages, with the inertia
-        correction as in the dense method: no shift when K − reg·I is positive definite,
-        reg when only K is, else reg_indefinite − λ_min (:func:`corrected_gains`, which
-        runs only where some problem of the batch needs it)."""
+        correction as in the dense method (:attr:`Options.inertia_test`; an indefinite
+        system: :func:`corrected_gains`, which runs only where some problem of the batch
+        needs it)."""
         opt = self.opt
         if plain:
             Q, q = self._blocks(sm, gu, s, z, mu)
@@ -703,20 +719,25 @@ class _Problem:
         else:
             # A collective over the batch gives an unbatched predicate, so this is a real
             # branch under vmap, not a select that computes both sides.
-            anyone = jax.lax.pmax((~sys.pd0).astype(jnp.int32), opt.batch_axis) > 0
-            unshifted = (sys.Ks[1], sys.ks[1])  # not used where no problem is indefinite
+            anyone = jax.lax.pmax((~sys.definite).astype(jnp.int32), opt.batch_axis) > 0
+            unshifted = (sys.K, sys.k)  # not used where no problem is indefinite
             Kc, kc = jax.lax.cond(anyone, lambda: corrected_gains(opt, *system), lambda: unshifted)
         return self.riccati_finish(sm, gu, s, sys, Kc, kc)
 
     def riccati_system(self, sm: StageModel, gu, s, z, mu) -> RiccatiSystem:
-        """The step's system at (s, z, μ) (:meth:`_blocks`) and its recursions at the
-        shifts (−reg, 0, reg) (see :class:`RiccatiSystem`)."""
+        """The step's system at (s, z, μ) (:meth:`_blocks`) and its inertia test's
+        recursions (see :class:`RiccatiSystem`)."""
         Q, q = self._blocks(sm, gu, s, z, mu)
-        # One recursion over the shifts (−reg, 0, reg) gives the inertia tests and the
-        # steps of the first two cases of the inertia correction (corrected_gains) together.
+        if self.opt.inertia_test == "ipopt":
+            K, k, neg = riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, 0.0)
+            return RiccatiSystem(Q, q, K, k, neg == 0)
+        # "floor": one recursion over the shifts (−reg, 0, reg) gives both tests and the
+        # steps at 0 (K − reg·I positive definite) and at reg (only K is) together.
         deltas = jnp.asarray([-self.opt.reg, 0.0, self.opt.reg], s.dtype)
         Ks, ks, negs = jax.vmap(lambda d: riccati(sm.A, sm.B, Q, q, sm.HN, sm.gN, d))(deltas)
-        return RiccatiSystem(Q, q, Ks, ks, negs[0] == 0, negs[1] == 0)
+        floor = negs[0] == 0
+        K, k = jnp.where(floor, Ks[1], Ks[2]), jnp.where(floor, ks[1], ks[2])
+        return RiccatiSystem(Q, q, K, k, negs[1] == 0)
 
     def _blocks(self, sm: StageModel, gu, s, z, mu):
         """The condensed system K Δu = −∇f + Jᵀr of the step at (s, z, μ), stage by stage:
@@ -733,10 +754,10 @@ class _Problem:
         return Q, q.at[:, 3:].add(-(rlo - rhi))
 
     def riccati_finish(self, sm: StageModel, gu, s, sys: RiccatiSystem, Kc, kc):
-        """The step from the system's gains: no shift when K − reg·I is positive definite,
-        reg when only K is, else the corrected gains (Kc, kc) (:func:`corrected_gains`)."""
-        K = jnp.where(sys.pd_reg, sys.Ks[1], jnp.where(sys.pd0, sys.Ks[2], Kc))
-        k = jnp.where(sys.pd_reg, sys.ks[1], jnp.where(sys.pd0, sys.ks[2], kc))
+        """The step from the system's gains where it is positive definite, else from the
+        corrected gains (Kc, kc) (:func:`corrected_gains`)."""
+        K = jnp.where(sys.definite, sys.K, Kc)
+        k = jnp.where(sys.definite, sys.k, kc)
         return self._lq_step(sm, gu, s, K, k)
 
     def _lq_step(self, sm: StageModel, gu, s, K, k):
