@@ -218,6 +218,10 @@ def _newton_steps(w, obs, x0, goal, n, u, s, z, mu):
     return steps, jnp.linalg.eigvalsh(K)[0]
 
 
+def _same_step(steps, a, b):
+    return np.allclose(steps[a], steps[b], rtol=1e-8, atol=1e-8 * np.abs(steps[b]).max())
+
+
 def test_riccati_inertia_tests_decide_as_the_dense_system(evaluation, robot):
     # The Riccati step must take the dense method's decision under each inertia test
     # (Options.inertia_test): where K is positive definite, "ipopt" solves K Δu = r
@@ -238,18 +242,17 @@ def test_riccati_inertia_tests_decide_as_the_dense_system(evaluation, robot):
         # where the padded stages' only curvature, the box barrier's, is about 1e-10
         near = draw % 3 != 0
         spread = 0.3 if near else 3.0
-        x0 = jnp.asarray([*(np.asarray(evaluation.goal[:2]) + rng.uniform(-spread, spread, 2)), rng.uniform(-3, 3)])
-        u = jnp.asarray(rng.uniform(-1, 1, size=2 * N_MAX) * np.tile([0.45, 1.5], N_MAX) * (0.05 if near else 1.0))
-        s = jnp.asarray(10.0 ** rng.uniform(-3, 0, size=rows) if not near else rng.uniform(0.4, 1.0, size=rows))
+        xy = np.asarray(evaluation.goal[:2]) + rng.uniform(-spread, spread, 2)
+        x0 = jnp.asarray([*xy, rng.uniform(-3, 3)])
+        u = rng.uniform(-1, 1, size=2 * N_MAX) * np.tile([0.45, 1.5], N_MAX) * (0.05 if near else 1.0)
+        u = jnp.asarray(u)
+        s = jnp.asarray(rng.uniform(0.4, 1.0, size=rows) if near else 10.0 ** rng.uniform(-3, 0, size=rows))
         mu = 10.0 ** (rng.uniform(-9, -2) if not near else (-1.0 if draw % 3 == 1 else -10.0))
         z = jnp.asarray(mu / np.asarray(s) * 10.0 ** rng.uniform(-1, 1, size=rows))
         n = int(rng.integers(1, N_MAX + 1)) if not near else int(rng.integers(1, N_MAX))
-        steps, lmin = _newton_steps(w, obs, x0, goal, n, u, s, z, mu)
-        steps = {key: np.asarray(v) for key, v in steps.items()}
+        out, lmin = _newton_steps(w, obs, x0, goal, n, u, s, z, mu)
         lmin = float(lmin)
-
-        def same(a, b):
-            return np.allclose(steps[a], steps[b], rtol=1e-8, atol=1e-8 * np.abs(steps[b]).max())
+        same = functools.partial(_same_step, {key: np.asarray(v) for key, v in out.items()})
 
         assert same(("ipopt", "riccati"), ("ipopt", "dense")) or lmin <= 0.0
         if lmin > 1e-6:  # both tests: no shift

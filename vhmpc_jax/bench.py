@@ -71,7 +71,8 @@ def solver_options(items: list[str]) -> dict:
         except ValueError:
             raise ValueError(f"--solver-option {item!r}: {key} expects a {kind.__name__} value") from None
         if key in jaxmpc.CHOICES and value not in jaxmpc.CHOICES[key]:
-            raise ValueError(f"--solver-option {item!r}: {key} expects one of {', '.join(jaxmpc.CHOICES[key])}")
+            choices = ", ".join(jaxmpc.CHOICES[key])
+            raise ValueError(f"--solver-option {item!r}: {key} expects one of {choices}")
         out[key] = value
     return out
 
