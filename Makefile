@@ -25,7 +25,7 @@ tune-paper: $(STAMP)
 	$(PY) -m vhmpc_jax.tune --config configs/tune/paper.toml --out runs/tune-paper --resume
 
 ## The default test suite (slow tests excluded), one worker per core up to 4 (pytest-xdist):
-## 9 to 12 min on the 2-core development machine on 2026-12-19 (the README's Tests section; the hour matters).
+## 9 to 12 min on the 2-core development machines on 2026-12-19, 19 min in one slow hour (the README's Tests section; the hour matters).
 ## Tests marked xdist_group compile the same programs and share a worker. A plain `pytest` runs it in one process.
 test: $(STAMP)
 	$(PY) -m pytest -n auto --maxprocesses 4 --dist loadgroup
