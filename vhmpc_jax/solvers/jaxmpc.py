@@ -482,6 +482,8 @@ class Options(NamedTuple):
     # about one iteration in seven (12 % of them), and every fidelity figure stays far
     # inside its target (docs/jax.md, "The solver"). tol=1e-8 gives IPOPT's own end.
     tol: float = 1e-6
+    # the shift of the differentiated step at a solution (Options.differentiable, the
+    # "plain" step), and the floor on λ_min of inertia_test="floor"
     reg: float = 1e-6
     reg_indefinite: float = 10.0
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.02)
