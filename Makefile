@@ -30,7 +30,7 @@ tune-paper: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n auto --maxprocesses 4 --dist loadgroup
 
-## Only the slow tests (real-time closed loops, a wall-clock deploy, the policy kill-and-resume; about 8 minutes).
+## Only the slow tests (real-time closed loops, a wall-clock deploy, the kill-and-resume runs; about 10 minutes, unmeasured since the two-process resume test).
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 

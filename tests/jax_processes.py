@@ -19,13 +19,18 @@ def env(port: int, count: int, i: int) -> dict:
     return e
 
 
+def free_port() -> int:
+    """A free loopback port for the coordinator."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def run(commands: list[list[str]], timeout: float = 600) -> list[str]:
     """Each command as one process of a run (process i: ``commands[i]``); asserts that
     every process exits 0 and returns their outputs (a process still running at the
     timeout, e.g. one waiting for a dead peer, is killed)."""
-    with socket.socket() as s:  # a free port for the coordinator
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     procs = [
         subprocess.Popen(
             cmd, env=env(port, len(commands), i), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True

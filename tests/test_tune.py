@@ -265,6 +265,44 @@ def test_tuner_over_two_processes_evaluates_what_one_process_does(tmp_path):
     assert _csv(outs[0] / "pareto.csv") == _csv(tmp_path / "one" / "pareto.csv")
 
 
+@pytest.mark.slow  # five tuner processes compiling the pool: ~5 min
+def test_two_process_run_killed_and_resumed_in_two_processes_equals_one_process(tmp_path):
+    # The kill-and-resume promise under jax.distributed: both processes of a run killed
+    # once generation 1's checkpoint exists, then the same two commands with --resume
+    # (process 0 restores the checkpoint; the follower only evaluates) must finish the
+    # search a one-process run makes, row for row.
+    import jax_processes
+
+    cmd = lambda out, *extra: _tune(out, 3, "--seed", "3", "--no-validate", *extra)  # noqa: E731
+    one_env = os.environ | {"VHMPC_CPU_DEVICES": "2"}
+    one_env.pop("XLA_FLAGS", None)
+    one = subprocess.run(cmd(tmp_path / "one"), capture_output=True, text=True, timeout=900, env=one_env)
+    assert one.returncode == 0, one.stderr[-2000:]
+    out, follower = tmp_path / "two", tmp_path / "follower"
+    port = jax_processes.free_port()
+    procs = [
+        subprocess.Popen(
+            cmd(o), env=jax_processes.env(port, 2, i), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )  # fmt: skip
+        for i, o in enumerate((out, follower))
+    ]
+    try:
+        deadline = time.monotonic() + 600
+        while not (out / "checkpoints" / "1").is_dir():
+            assert all(p.poll() is None for p in procs) and time.monotonic() < deadline
+            time.sleep(0.05)
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=30)
+    cut = _csv(out / "evaluations.csv")
+    assert len(cut) < len(_csv(tmp_path / "one" / "evaluations.csv"))
+    jax_processes.run([cmd(out, "--resume"), cmd(follower, "--resume")])
+    assert not follower.exists()
+    assert _csv(out / "evaluations.csv") == _csv(tmp_path / "one" / "evaluations.csv")
+    assert _csv(out / "pareto.csv") == _csv(tmp_path / "one" / "pareto.csv")
+
+
 def test_multi_process_tuner_refuses_the_ipopt_evaluators(tmp_path):
     # refused before joining: no coordinator needed for the message
     import jax_processes
