@@ -30,7 +30,7 @@ tune-paper: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n auto --maxprocesses 4 --dist loadgroup
 
-## Only the slow tests (real-time closed loops, a wall-clock deploy, the kill-and-resume runs; about 10 minutes, unmeasured since the two-process resume test).
+## Only the slow tests (real-time closed loops, a wall-clock deploy, the kill-and-resume runs; 11 min on 2026-12-19).
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
