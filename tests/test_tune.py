@@ -245,6 +245,15 @@ def test_end_to_end_tune_with_the_jax_evaluator_writes_every_output(tmp_path):
         assert float(r["real_time_fun_rel_diff"]) < 0.01 and float(r["safe_fun_rel_diff"]) < 0.05
 
 
+def _one_process(cmd: list[str]) -> None:
+    """The reference run of the multi-process tests: one process with the same global
+    device count (2) as two processes of one device each, so the pool deals alike."""
+    env = os.environ | {"VHMPC_CPU_DEVICES": "2"}
+    env.pop("XLA_FLAGS", None)
+    one = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    assert one.returncode == 0, one.stderr[-2000:]
+
+
 @pytest.mark.slow  # three tuner processes compiling the pool: ~3 min
 def test_tuner_over_two_processes_evaluates_what_one_process_does(tmp_path):
     # Process 0 runs the search and writes; process 1 only runs its devices' share of
@@ -254,10 +263,7 @@ def test_tuner_over_two_processes_evaluates_what_one_process_does(tmp_path):
     import jax_processes
 
     cmd = lambda out: _tune(out, 1, "--seed", "3", "--no-validate")  # noqa: E731
-    one_env = os.environ | {"VHMPC_CPU_DEVICES": "2"}
-    one_env.pop("XLA_FLAGS", None)
-    one = subprocess.run(cmd(tmp_path / "one"), capture_output=True, text=True, timeout=900, env=one_env)
-    assert one.returncode == 0, one.stderr[-2000:]
+    _one_process(cmd(tmp_path / "one"))
     outs = [tmp_path / "two", tmp_path / "follower"]
     jax_processes.run([cmd(outs[0]), cmd(outs[1])])
     assert not outs[1].exists()
@@ -274,10 +280,7 @@ def test_two_process_run_killed_and_resumed_in_two_processes_equals_one_process(
     import jax_processes
 
     cmd = lambda out, *extra: _tune(out, 3, "--seed", "3", "--no-validate", *extra)  # noqa: E731
-    one_env = os.environ | {"VHMPC_CPU_DEVICES": "2"}
-    one_env.pop("XLA_FLAGS", None)
-    one = subprocess.run(cmd(tmp_path / "one"), capture_output=True, text=True, timeout=900, env=one_env)
-    assert one.returncode == 0, one.stderr[-2000:]
+    _one_process(cmd(tmp_path / "one"))
     out, follower = tmp_path / "two", tmp_path / "follower"
     port = jax_processes.free_port()
     procs = [

@@ -694,12 +694,12 @@ class _Problem:
         # (eigvalsh's derivative is undefined at the repeated eigenvalues of padded stages).
         if plain:
             shift = opt.reg
-        elif opt.inertia_test == "ipopt":
-            lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
-            shift = jnp.where(lmin <= 0.0, opt.reg_indefinite - lmin, 0.0)
         else:
             lmin = jax.lax.stop_gradient(jnp.linalg.eigvalsh(K)[0])
-            shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
+            if opt.inertia_test == "ipopt":
+                shift = jnp.where(lmin <= 0.0, opt.reg_indefinite - lmin, 0.0)
+            else:
+                shift = jnp.where(lmin < 0.0, opt.reg_indefinite - lmin, jnp.maximum(0.0, opt.reg - lmin))
         K = K + shift * eye
         rhs = -d.grad_f + J.T @ (mu / s - sig * (gu - s))
         du = jnp.linalg.solve(K, rhs)
