@@ -1,7 +1,8 @@
 """Where one pass of the pool of lanes spends its time (docs/jax.md).
 
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
-                                       [--inertia] [--solver-option KEY=VALUE ...]
+                                       [--inertia] [--compare-trig]
+                                       [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
 (threshold, expanded horizon) drawn with seed 0), one device: ``--lanes`` lanes start
@@ -16,6 +17,9 @@ the interior-point iteration alone is timed too (the rest of a pass is the ends 
 control steps). With ``--inertia``, the passes are replayed and each counts its busy lanes
 whose Newton system is indefinite (the ones that need the inertia correction, which
 :func:`vhmpc_jax.loop.pool._advance_lanes` gathers into ``pool.correction_width`` lanes).
+With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
+(XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
+in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.
@@ -25,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
+import dataclasses
 import gzip
 import json
 import re
@@ -37,6 +43,7 @@ import jax.numpy as jnp
 
 from vhmpc_jax import bench
 from vhmpc_jax.loop import batched, pool
+from vhmpc_jax.solvers import jaxmpc
 
 
 def lanes_of(robot, train, lanes: int, seed: int = 0):
@@ -115,6 +122,30 @@ def per_pass(fn, p, lanes0, passes: int):
     return best, lanes
 
 
+@contextlib.contextmanager
+def libm_trig():
+    """Within: the JAX parts trace sin and cos as ``jnp.sin``/``jnp.cos`` (XLA's per-element
+    calls of the C library), as before :mod:`vhmpc_jax.trig`, for timing the two side by side."""
+    saved = jaxmpc.OPS, batched.OPS
+    jaxmpc.OPS = batched.OPS = dataclasses.replace(saved[0], sin=jnp.sin, cos=jnp.cos)
+    try:
+        yield
+    finally:
+        jaxmpc.OPS, batched.OPS = saved
+
+
+def compare_trig(passes, libm_passes, p, lanes0, n: int, rounds: int = 3):
+    """Seconds per pass of the two jitted passes (the second compiled under :func:`libm_trig`),
+    each timed ``rounds`` times in turn on the same lanes: ([polynomial], [libm])."""
+    with libm_trig():
+        jax.block_until_ready(libm_passes(p, lanes0))
+    times = ([], [])
+    for _ in range(rounds):
+        for fn, out in zip((passes, libm_passes), times, strict=True):
+            out.append(per_pass(fn, p, lanes0, n)[0])
+    return times
+
+
 def iterations_only(robot, st):
     """A pass without the ends of steps: the interior-point iteration in every lane, as the
     pass runs it (:func:`pool._advance_lanes`; a lane whose solve has ended iterates on,
@@ -156,6 +187,11 @@ def main(argv: list[str] | None = None) -> int:
         "--inertia", action="store_true", help="also count each pass's lanes with an indefinite system"
     )
     ap.add_argument(
+        "--compare-trig",
+        action="store_true",
+        help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
+    )
+    ap.add_argument(
         "--solver-option",
         action="append",
         default=[],
@@ -173,6 +209,15 @@ def main(argv: list[str] | None = None) -> int:
         passes = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
         best, lanes = per_pass(passes, p, lanes0, args.passes)
         print(f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane", flush=True)
+        if args.compare_trig:
+            libm = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
+            poly, base = compare_trig(passes, libm, p, lanes0, args.passes)
+            print(
+                f"  in turn, ms per pass: vhmpc_jax.trig {', '.join(f'{t * 1e3:.3f}' for t in poly)}; "
+                f"jnp.sin/jnp.cos {', '.join(f'{t * 1e3:.3f}' for t in base)}; best against best "
+                f"{min(poly) / min(base):.3f}",
+                flush=True,
+            )
         if args.parts:
             alone = per_pass(iterations_only(robot, st), p, lanes0, args.passes)[0]
             print(

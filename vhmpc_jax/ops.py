@@ -66,14 +66,17 @@ def casadi_ops() -> Ops:
 
 
 def jax_ops() -> Ops:
-    """Ops over ``jax.numpy`` arrays (imported lazily)."""
+    """Ops over ``jax.numpy`` arrays (imported lazily), with the vectorisable sine and
+    cosine of :mod:`vhmpc_jax.trig` (XLA's CPU backend calls the C library's per element)."""
     import jax.numpy as jnp
+
+    from vhmpc_jax import trig
 
     return Ops(
         name="jax",
         sqrt=jnp.sqrt,
-        sin=jnp.sin,
-        cos=jnp.cos,
+        sin=trig.sin,
+        cos=trig.cos,
         abs=jnp.abs,
         maximum=jnp.maximum,
         minimum=jnp.minimum,

@@ -63,12 +63,12 @@ def _materialized(v):
 
 @jax.custom_jvp
 def _sin(a):
-    return _materialized(jnp.sin(a))
+    return _materialized(OPS.sin(a))
 
 
 @jax.custom_jvp
 def _cos(a):
-    return _materialized(jnp.cos(a))
+    return _materialized(OPS.cos(a))
 
 
 _sin.defjvp(lambda primals, tangents: (_sin(primals[0]), _cos(primals[0]) * tangents[0]))
@@ -120,9 +120,10 @@ class Solution(NamedTuple):
     lam_box: jax.Array | float = 0.0
 
 
-def step(w: Weights, x, u, ops=OPS):
-    """x_{k+1} = RK4(x, u) over the period (``ops``: :data:`DERIV_OPS` where it is differentiated)."""
-    return rk4_step(ops, x, u, w.period)
+def step(w: Weights, x, u, ops=None):
+    """x_{k+1} = RK4(x, u) over the period (``ops``: :data:`OPS` by default, :data:`DERIV_OPS`
+    where it is differentiated)."""
+    return rk4_step(ops or OPS, x, u, w.period)
 
 
 def rollout(w: Weights, x0, U):
