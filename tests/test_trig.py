@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax import trig
+from vhmpc_jax import flops, trig
 from vhmpc_jax.ops import jax_ops
 
 jax.config.update("jax_enable_x64", True)
@@ -66,3 +66,14 @@ def test_derivatives_to_the_third_order():
 def test_the_jax_ops_use_them():
     ops = jax_ops()
     assert ops.sin is trig.sin and ops.cos is trig.cos
+
+
+def test_the_arithmetic_count_takes_them_as_one_transcendental_each():
+    # vhmpc_jax.flops counts the bench's arithmetic per episode: the same with these
+    # functions as with jnp's, not the ~40 operations each is made of
+    x = jnp.ones((7, 3))
+
+    def model(sin, cos):
+        return lambda a: jax.vmap(jax.grad(lambda b: jnp.sum(sin(b) * cos(2.0 * b))))(a)
+
+    assert flops.count(model(trig.sin, trig.cos), x) == flops.count(model(jnp.sin, jnp.cos), x) > 0

@@ -4,7 +4,9 @@ XLA's cost analysis counts a loop body once, not once per trip, so it cannot cou
 closed loop. This walks the jaxpr instead:
 
 - ``dot_general``: 2·(output size)·(contracted size) flops;
-- elementwise arithmetic and transcendentals: one flop per output element; reductions:
+- elementwise arithmetic and transcendentals (among them :mod:`vhmpc_jax.trig`'s sine
+  and cosine, calls named in ``trig.CALLS``, not the arithmetic inside them, so that the
+  count is the same as with ``jnp.sin``): one flop per output element; reductions:
   one per input element; data movement (slices, gathers, broadcasts, selects of whole
   arrays counted as elementwise) as listed in ``FREE`` costs nothing;
 - ``scan``: its length times its body; ``while``: its trip count times its body (the
@@ -24,6 +26,8 @@ import os
 from pathlib import Path
 
 import jax
+
+from vhmpc_jax import trig
 
 FREE = {
     "broadcast_in_dim",
@@ -95,6 +99,8 @@ def count_jaxpr(jaxpr, while_trips: float | tuple[float, ...] = 1.0, _depth: int
             total += trips * (body + cond)
         elif name == "cond":
             total += min(count_jaxpr(b.jaxpr, while_trips, _depth) for b in p["branches"])
+        elif name in ("jit", "pjit") and p.get("name") in trig.CALLS:
+            total += sum(_size(v.aval) for v in eqn.outvars)
         elif _sub(p) is not None:
             total += count_jaxpr(_sub(p), while_trips, _depth)
         elif name in REDUCE:
