@@ -3,10 +3,10 @@
 XLA's CPU backend evaluates ``jnp.sin`` and ``jnp.cos`` of float64 one element at a time
 through the C library (15-18 ns an element on the development machine, against about
 1 ns for ``jnp.exp``, which it lowers to a vectorised polynomial, and for these:
-``python -m experiments.trig_speed``). The RK4 step of every rollout takes six of them, and the
-batched solver's line search alone rolls out five trial plans per iteration, so kernels
-evaluating them took about a quarter of a traced pass of 64 lanes (docs/jax.md). Here they are
-the classic fdlibm construction written in ``jax.numpy``: the argument reduced by
+``python -m experiments.trig_speed``). The RK4 step of every rollout takes six of them,
+and the batched solver's line search alone rolls out five trial plans per iteration, so
+kernels evaluating them took about a quarter of a traced pass of 64 lanes (docs/jax.md).
+Here they are the classic fdlibm construction written in ``jax.numpy``: the argument reduced by
 multiples of π/2 in three parts (Cody and Waite), then fdlibm's minimax polynomials for
 sin and cos on [−π/4, π/4] and the quadrant's signs and swap. The sine and the cosine of
 one argument share the reduction and both polynomials (:func:`sincos`; XLA merges the two
