@@ -26,17 +26,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run(commands: list[list[str]], timeout: float = 600) -> list[str]:
-    """Each command as one process of a run (process i: ``commands[i]``); asserts that
-    every process exits 0 and returns their outputs (a process still running at the
-    timeout, e.g. one waiting for a dead peer, is killed)."""
+def start(commands: list[list[str]], **popen) -> list[subprocess.Popen]:
+    """Each command started as one process of a run (process i: ``commands[i]``) with a
+    coordinator on a free port; ``popen``: further arguments of each ``subprocess.Popen``."""
     port = free_port()
-    procs = [
-        subprocess.Popen(
-            cmd, env=env(port, len(commands), i), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        )  # fmt: skip
-        for i, cmd in enumerate(commands)
-    ]
+    return [subprocess.Popen(cmd, env=env(port, len(commands), i), **popen) for i, cmd in enumerate(commands)]
+
+
+def run(commands: list[list[str]], timeout: float = 600) -> list[str]:
+    """Each command as one process of a run (:func:`start`); asserts that every process
+    exits 0 and returns their outputs (a process still running at the timeout, e.g. one
+    waiting for a dead peer, is killed)."""
+    procs = start(commands, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         logs = [p.communicate(timeout=timeout)[0] for p in procs]
     finally:

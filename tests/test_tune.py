@@ -282,13 +282,8 @@ def test_two_process_run_killed_and_resumed_in_two_processes_equals_one_process(
     cmd = lambda out, *extra: _tune(out, 3, "--seed", "3", "--no-validate", *extra)  # noqa: E731
     _one_process(cmd(tmp_path / "one"))
     out, follower = tmp_path / "two", tmp_path / "follower"
-    port = jax_processes.free_port()
-    procs = [
-        subprocess.Popen(
-            cmd(o), env=jax_processes.env(port, 2, i), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-        )  # fmt: skip
-        for i, o in enumerate((out, follower))
-    ]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = jax_processes.start([cmd(out), cmd(follower)], **quiet)
     try:
         deadline = time.monotonic() + 600
         while not (out / "checkpoints" / "1").is_dir():
