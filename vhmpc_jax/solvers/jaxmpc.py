@@ -278,7 +278,7 @@ def stage_model(
 
     def back(p_next, inp):
         a, lx = inp
-        return lx + a.T @ p_next, p_next
+        return lx + _mm(a.T, p_next), p_next
 
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
     gl = ly[:, 3:] + jnp.einsum("kxu,kx->ku", B, p_next)
@@ -360,6 +360,15 @@ def _inv2(M):
     return adj / safe, det
 
 
+def _mm(a, b):
+    """a @ b for small matrices (b a matrix or a vector) as a sum of elementwise products
+    over the contracted index: no dot and no reduction, so XLA fuses it with its
+    neighbours (a recursion step's products were a kernel each)."""
+    if b.ndim == 1:
+        return sum(a[:, j] * b[j] for j in range(a.shape[1]))
+    return sum(a[:, j, None] * b[None, j, :] for j in range(a.shape[1]))
+
+
 def riccati(A, B, Q, q, PN, pN, delta):
     """Backward Riccati recursion of the LQ model with δ added to every u-block.
 
@@ -374,17 +383,17 @@ def riccati(A, B, Q, q, PN, pN, delta):
     def back(carry, inp):
         P, p, neg = carry
         a, b, Qk, qk = inp
-        PA, PB = P @ a, P @ b
-        Huu = Qk[3:, 3:] + delta * I2 + b.T @ PB
-        Hux = Qk[3:, :3] + b.T @ PA
-        Hxx = Qk[:3, :3] + a.T @ PA
+        PA, PB = _mm(P, a), _mm(P, b)
+        Huu = Qk[3:, 3:] + delta * I2 + _mm(b.T, PB)
+        Hux = Qk[3:, :3] + _mm(b.T, PA)
+        Hxx = Qk[:3, :3] + _mm(a.T, PA)
         inv, det = _inv2(Huu)
         tr = Huu[0, 0] + Huu[1, 1]
         neg = neg + jnp.where(det <= 0.0, 1, jnp.where(tr < 0.0, 2, 0))
-        K = -inv @ Hux
-        k = -inv @ (qk[3:] + b.T @ p)
-        P = Hxx + Hux.T @ K
-        return (0.5 * (P + P.T), qk[:3] + a.T @ p + Hux.T @ k, neg), (K, k)
+        K = -_mm(inv, Hux)
+        k = -_mm(inv, qk[3:] + _mm(b.T, p))
+        P = Hxx + _mm(Hux.T, K)
+        return (0.5 * (P + P.T), qk[:3] + _mm(a.T, p) + _mm(Hux.T, k), neg), (K, k)
 
     (_, _, neg), (K, k) = jax.lax.scan(back, (PN, pN, jnp.asarray(0)), (A, B, Q, q), reverse=True)
     return K, k, neg
@@ -418,8 +427,8 @@ def lq_forward(K, k, A, B):
 
     def fwd(x, inp):
         Kk, kk, a, b = inp
-        u = Kk @ x + kk
-        return a @ x + b @ u, (x, u)
+        u = _mm(Kk, x) + kk
+        return _mm(a, x) + _mm(b, u), (x, u)
 
     _, (xs, us) = jax.lax.scan(fwd, jnp.zeros(3, A.dtype), (K, k, A, B))
     return xs, us
