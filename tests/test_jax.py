@@ -222,6 +222,22 @@ def _same_step(steps, a, b):
     return np.allclose(steps[a], steps[b], rtol=1e-8, atol=1e-8 * np.abs(steps[b]).max())
 
 
+@settings(max_examples=60, deadline=None)
+@given(m=st.integers(1, 5), k=st.integers(1, 5), n=st.integers(0, 5), seed=st.integers(0, 2**31 - 1))
+def test_small_products_equal_matrix_products(m, k, n, seed):
+    # jaxmpc._mm (the recursions' products as sums of elementwise products) must be a @ b
+    # for a matrix or (n = 0) a vector b, also under vmap as the lanes run it. Tolerance
+    # 1e-14 relative to the terms' size: the same products summed in another order.
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(7, m, k)) * 10.0 ** rng.integers(-3, 4)
+    b = rng.normal(size=(7, k, n) if n else (7, k))
+    got = np.asarray(jax.vmap(jaxmpc._mm)(jnp.asarray(a), jnp.asarray(b)))
+    want = a @ b if n else np.einsum("lij,lj->li", a, b)
+    scale = np.abs(a).max() * np.abs(b).max() * k
+    assert got.shape == want.shape
+    assert np.abs(got - want).max() <= 1e-14 * scale
+
+
 def test_riccati_inertia_tests_decide_as_the_dense_system(evaluation, robot):
     # The Riccati step must take the dense method's decision under each inertia test
     # (Options.inertia_test): where K is positive definite, "ipopt" solves K Δu = r

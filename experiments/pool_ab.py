@@ -1,0 +1,131 @@
+"""The bench's pool with and without one code change, timed in turn in one process
+(docs/jax.md).
+
+    python -m experiments.pool_ab --variant products [--batch 2000]
+                                  [--order base,new,new,base,base,new] [--out DIR]
+
+The machines these figures come from change speed by up to 1.5x within the hour, and two
+bench runs one after the other differ by that much: a change of 10 % is not seen that
+way. Here the bench's population at ``--batch`` (drawn as ``python -m vhmpc_jax.bench``
+draws it) runs through two sharing pools compiled in the one process, ``base`` (the code
+as it was before the change) and ``new`` (as it is), in ``--order``; each run's wall
+time, episodes/s and work (interior-point iterations per episode, lane passes, passes
+per device) are printed and written to ``pool_ab.json`` under ``--out``, with the best
+and the mean of ``new`` over ``base``. Variants (``--variant``):
+
+- ``products``: ``base`` multiplies the Riccati recursions' small matrices with ``@``
+  (one dot kernel each), ``new`` with :func:`vhmpc_jax.solvers.jaxmpc._mm`.
+- ``trig``: ``base`` takes sin and cos from ``jnp.sin``/``jnp.cos`` (the C library's),
+  ``new`` from :mod:`vhmpc_jax.trig` (:func:`experiments.profile_pool.libm_trig`).
+
+A diagnostic, not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments.profile_pool import libm_trig
+from vhmpc_jax import bench
+from vhmpc_jax.io.machine import describe
+from vhmpc_jax.io.results import write_json
+from vhmpc_jax.loop import pool
+from vhmpc_jax.solvers import jaxmpc
+
+
+@contextlib.contextmanager
+def dot_products():
+    """Within: the recursions trace their small products as ``a @ b`` (as before ``_mm``)."""
+    saved = jaxmpc._mm
+    jaxmpc._mm = lambda a, b: a @ b
+    try:
+        yield
+    finally:
+        jaxmpc._mm = saved
+
+
+VARIANTS = {"products": dot_products, "trig": libm_trig}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.pool_ab", description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", choices=sorted(VARIANTS), required=True)
+    ap.add_argument("--batch", type=int, default=2000)
+    ap.add_argument("--order", default="base,new,new,base,base,new", help="comma-separated runs: base or new")
+    ap.add_argument("--out", default="runs/pool_ab")
+    args = ap.parse_args(argv)
+    order = args.order.split(",")
+    if args.batch < 1 or not order or set(order) - {"base", "new"}:
+        ap.error(f"--batch must be >= 1 and --order a list of base and new, got {args.batch}, {args.order!r}")
+    robot, train, st = bench.training_setup([])
+    params = bench.population_params(robot, train, bench.draw_population(args.batch, 0))
+    lanes = pool.default_lanes(args.batch, 1)
+    runners, first = {}, {}
+    for name in ("base", "new"):
+        # each runner traces (and compiles) at its first call, under its variant's code
+        ctx = VARIANTS[args.variant]() if name == "base" else contextlib.nullcontext()
+        with ctx:
+            runners[name] = pool.make_pool_runner(robot, st, lanes, share=True)
+            t0 = time.perf_counter()
+            jax.block_until_ready(runners[name](params, args.batch))
+            first[name] = time.perf_counter() - t0
+        print(f"{name}: first call (compile and run) {first[name]:.1f} s", flush=True)
+    runs = []
+    for name in order:
+        t0 = time.perf_counter()
+        trace, ran = runners[name](params, args.batch, stats=True)
+        wall = time.perf_counter() - t0
+        its = np.asarray(trace.iterations)
+        run = {
+            "code": name,
+            "wall_s": wall,
+            "episodes_per_s": args.batch / wall,
+            "iterations_per_episode": float(its.sum(axis=1).mean()),
+            "without_goal": int((~np.asarray(trace.reached_goal)).sum()),
+            "lane_passes": ran["lane_passes"],
+            "passes_per_device": ran["passes_per_device"],
+        }
+        runs.append(run)
+        print(
+            f"{name}: {wall:.2f} s, {run['episodes_per_s']:.2f} episodes/s; iterations per episode "
+            f"{run['iterations_per_episode']:.2f}, {run['without_goal']} without the goal, lane passes "
+            f"{run['lane_passes']}, passes per device {run['passes_per_device']}",
+            flush=True,
+        )
+    walls = {k: [r["wall_s"] for r in runs if r["code"] == k] for k in ("base", "new")}
+    summary = {}
+    if walls["base"] and walls["new"]:
+        summary = {
+            "new_over_base_best": min(walls["new"]) / min(walls["base"]),
+            "new_over_base_mean": float(np.mean(walls["new"]) / np.mean(walls["base"])),
+        }
+        print(
+            f"new over base (wall time): best {summary['new_over_base_best']:.3f}, "
+            f"mean {summary['new_over_base_mean']:.3f}",
+            flush=True,
+        )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(
+        {
+            "variant": args.variant,
+            "batch": args.batch,
+            "lanes": list(lanes),
+            "first_call_s": first,
+            "runs": runs,
+            **summary,
+            "machine": describe(),
+        },
+        out / "pool_ab.json",
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
