@@ -13,8 +13,9 @@ time, episodes/s and work (interior-point iterations per episode, lane passes, p
 per device) are printed and written to ``pool_ab.json`` under ``--out``, with the best
 and the mean of ``new`` over ``base``. Variants (``--variant``):
 
-- ``products``: ``base`` multiplies the Riccati recursions' small matrices with ``@``
-  (one dot kernel each), ``new`` with :func:`vhmpc_jax.solvers.jaxmpc._mm`.
+- ``products``: ``base`` multiplies the small matrices of the loops over the stages (the
+  Riccati recursions, the LQ forward pass, the stage model's adjoint) with ``@`` (one dot
+  kernel each), ``new`` with :func:`vhmpc_jax.solvers.jaxmpc._mm`.
 - ``trig``: ``base`` takes sin and cos from ``jnp.sin``/``jnp.cos`` (the C library's),
   ``new`` from :mod:`vhmpc_jax.trig` (:func:`experiments.profile_pool.libm_trig`).
 
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="runs/pool_ab")
     args = ap.parse_args(argv)
     order = args.order.split(",")
-    if args.batch < 1 or not order or set(order) - {"base", "new"}:
+    if args.batch < 1 or set(order) - {"base", "new"}:
         ap.error(f"--batch must be >= 1 and --order a list of base and new, got {args.batch}, {args.order!r}")
     robot, train, st = bench.training_setup([])
     params = bench.population_params(robot, train, bench.draw_population(args.batch, 0))
