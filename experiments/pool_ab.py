@@ -51,6 +51,50 @@ def dot_products():
         jaxmpc._mm = saved
 
 
+def timed_run(runner, params, batch: int, name: str) -> dict:
+    """One timed run of a pool runner (:func:`pool.make_pool_runner`, compiled) over the
+    population ``params`` of ``batch`` episodes: its wall time, episodes/s and work,
+    printed and returned under ``name``."""
+    t0 = time.perf_counter()
+    trace, ran = runner(params, batch, stats=True)
+    wall = time.perf_counter() - t0
+    its = np.asarray(trace.iterations)
+    run = {
+        "code": name,
+        "wall_s": wall,
+        "episodes_per_s": batch / wall,
+        "iterations_per_episode": float(its.sum(axis=1).mean()),
+        "without_goal": int((~np.asarray(trace.reached_goal)).sum()),
+        "lane_passes": ran["lane_passes"],
+        "passes_per_device": ran["passes_per_device"],
+    }
+    print(
+        f"{name}: {wall:.2f} s, {run['episodes_per_s']:.2f} episodes/s; iterations per episode "
+        f"{run['iterations_per_episode']:.2f}, {run['without_goal']} without the goal, lane passes "
+        f"{run['lane_passes']}, passes per device {run['passes_per_device']}",
+        flush=True,
+    )
+    return run
+
+
+def compare(runs: list[dict]) -> dict:
+    """The best and the mean wall time of the ``new`` runs over the ``base`` runs (printed;
+    empty where either is missing)."""
+    walls = {k: [r["wall_s"] for r in runs if r["code"] == k] for k in ("base", "new")}
+    if not (walls["base"] and walls["new"]):
+        return {}
+    summary = {
+        "new_over_base_best": min(walls["new"]) / min(walls["base"]),
+        "new_over_base_mean": float(np.mean(walls["new"]) / np.mean(walls["base"])),
+    }
+    print(
+        f"new over base (wall time): best {summary['new_over_base_best']:.3f}, "
+        f"mean {summary['new_over_base_mean']:.3f}",
+        flush=True,
+    )
+    return summary
+
+
 VARIANTS = {"products": dot_products, "trig": libm_trig}
 
 
@@ -77,40 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             jax.block_until_ready(runners[name](params, args.batch))
             first[name] = time.perf_counter() - t0
         print(f"{name}: first call (compile and run) {first[name]:.1f} s", flush=True)
-    runs = []
-    for name in order:
-        t0 = time.perf_counter()
-        trace, ran = runners[name](params, args.batch, stats=True)
-        wall = time.perf_counter() - t0
-        its = np.asarray(trace.iterations)
-        run = {
-            "code": name,
-            "wall_s": wall,
-            "episodes_per_s": args.batch / wall,
-            "iterations_per_episode": float(its.sum(axis=1).mean()),
-            "without_goal": int((~np.asarray(trace.reached_goal)).sum()),
-            "lane_passes": ran["lane_passes"],
-            "passes_per_device": ran["passes_per_device"],
-        }
-        runs.append(run)
-        print(
-            f"{name}: {wall:.2f} s, {run['episodes_per_s']:.2f} episodes/s; iterations per episode "
-            f"{run['iterations_per_episode']:.2f}, {run['without_goal']} without the goal, lane passes "
-            f"{run['lane_passes']}, passes per device {run['passes_per_device']}",
-            flush=True,
-        )
-    walls = {k: [r["wall_s"] for r in runs if r["code"] == k] for k in ("base", "new")}
-    summary = {}
-    if walls["base"] and walls["new"]:
-        summary = {
-            "new_over_base_best": min(walls["new"]) / min(walls["base"]),
-            "new_over_base_mean": float(np.mean(walls["new"]) / np.mean(walls["base"])),
-        }
-        print(
-            f"new over base (wall time): best {summary['new_over_base_best']:.3f}, "
-            f"mean {summary['new_over_base_mean']:.3f}",
-            flush=True,
-        )
+    runs = [timed_run(runners[name], params, args.batch, name) for name in order]
+    summary = compare(runs)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(

@@ -27,4 +27,40 @@ def _cpu_devices() -> None:
     _os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
+
+# XLA's CPU runtime executes a while loop's body kernel by kernel, one dispatch each, unless
+# the loop reads and writes fewer bytes than this threshold: then the whole loop is compiled
+# into one function (a "small call"). The solver's loops over the stages (the rollouts, the
+# Riccati recursions, the LQ forward pass, the adjoint) run about ten small kernels per
+# stage, whose dispatches cost more than their arithmetic; the threshold is above every one
+# of them, so each loop is one call (docs/jax.md, "Loops as one call").
+SMALL_LOOP_BYTES = 10_000_000
+_SMALL_LOOP_KEY = "xla_cpu_small_while_loop_byte_threshold"
+
+
+def _cpu_small_loops() -> None:
+    """Loops below :data:`SMALL_LOOP_BYTES` compiled whole (``VHMPC_SMALL_LOOP_BYTES=N``
+    overrides it; 1024 is XLA's own default), unless ``XLA_FLAGS`` already sets the
+    threshold. It is one of XLA's backend extra options: a list of them the user gave is
+    kept and this one added to it. It only takes effect if set before JAX starts; other
+    backends ignore it."""
+    flags = _os.environ.get("XLA_FLAGS", "")
+    if _SMALL_LOOP_KEY in flags:
+        return
+    text = _os.environ.get("VHMPC_SMALL_LOOP_BYTES") or str(SMALL_LOOP_BYTES)
+    if not text.isdigit():
+        raise ValueError(f"VHMPC_SMALL_LOOP_BYTES: expected a whole number of bytes, got {text!r}")
+    option = f"{_SMALL_LOOP_KEY}={int(text)}"
+    prefix = "--xla_backend_extra_options="
+    words = flags.split()
+    for i, word in enumerate(words):
+        if word.startswith(prefix):
+            words[i] = word + option if word == prefix else f"{word},{option}"
+            break
+    else:
+        words.append(prefix + option)
+    _os.environ["XLA_FLAGS"] = " ".join(words)
+
+
 _cpu_devices()
+_cpu_small_loops()
