@@ -52,7 +52,8 @@ def child(batch: int, runs: int, name: str) -> int:
     first = time.perf_counter() - t0
     print(f"{name}: first call (compile and run) {first:.1f} s", flush=True)
     done = [timed_run(runner, params, batch, name) for _ in range(runs)]
-    print(MARK + json.dumps({"first_call_s": first, "runs": done, "xla_flags": os.environ.get("XLA_FLAGS", "")}))
+    flags = os.environ.get("XLA_FLAGS", "")
+    print(MARK + json.dumps({"first_call_s": first, "runs": done, "xla_flags": flags}))
     return 0
 
 
@@ -118,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(ln for ln in out.stdout.splitlines() if not ln.startswith(MARK)), flush=True)
         result = json.loads(lines[-1][len(MARK) :])
         runs += result["runs"]
-        processes.append({"code": name, "first_call_s": result["first_call_s"], "xla_flags": result["xla_flags"]})
+        processes.append(
+            {"code": name, "first_call_s": result["first_call_s"], "xla_flags": result["xla_flags"]}
+        )
     summary = compare(runs)
     dest = Path(args.out)
     dest.mkdir(parents=True, exist_ok=True)

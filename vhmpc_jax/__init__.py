@@ -27,7 +27,6 @@ def _cpu_devices() -> None:
     _os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
-
 # XLA's CPU runtime executes a while loop's body kernel by kernel, one dispatch each, unless
 # the loop reads and writes fewer bytes than this threshold: then the whole loop is compiled
 # into one function (a "small call"). The solver's loops over the stages (the rollouts, the
