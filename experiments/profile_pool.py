@@ -9,14 +9,15 @@ On the bench's population (the training scenario, fixed plant mode, Algorithm 1 
 their episodes and the jit-compiled, vmapped pass of :mod:`vhmpc_jax.loop.pool` (one
 interior-point iteration in every lane, the end of a control step where a solve ends)
 runs ``--passes`` times; the best of three such runs is reported per pass. With
-``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop
-(XLA while loop: the stage-wise scans, the inertia correction's recursions) or top-level
-code each kernel belongs to, and the share of the kernels that evaluate sin or cos is
-printed (docs/jax.md: XLA recomputed them inside fused stage Hessians). With ``--parts``,
-the interior-point iteration alone is timed too (the rest of a pass is the ends of
-control steps). With ``--inertia``, the passes are replayed and each counts its busy lanes
-whose Newton system is indefinite (the ones that need the inertia correction, which
-:func:`vhmpc_jax.loop.pool._advance_lanes` gathers into ``pool.correction_width`` lanes).
+``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop (XLA
+while loop: the stage-wise scans, the inertia correction's recursions) or top-level code
+each kernel belongs to, with how many of the loops XLA compiled as one call, and the share
+of the kernels that evaluate sin or cos is printed (docs/jax.md: XLA recomputed them
+inside fused stage Hessians). With ``--parts``, the interior-point iteration alone is
+timed too (the rest of a pass is the ends of control steps). With ``--inertia``, the
+passes are replayed and each counts its busy lanes whose Newton system is indefinite (the
+ones that need the inertia correction, which :func:`vhmpc_jax.loop.pool._advance_lanes`
+gathers into ``pool.correction_width`` lanes).
 With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
@@ -94,6 +95,12 @@ def breakdown(fn, args, hlo: str, calls: int = 10) -> tuple[list[tuple[str, floa
     trig_names = trig_kernels(hlo)
     trig = sum(e["dur"] for e in events if e.get("ph") == "X" and e["name"] in trig_names)
     return rows, trig / calls
+
+
+def small_calls(hlo: str) -> int:
+    """How many while loops XLA compiled as one call (its ``xla_cpu_small_call``s: the
+    loops under the threshold vhmpc_jax/__init__.py sets, docs/jax.md)."""
+    return hlo.count('xla_cpu_small_call="true"')
 
 
 def trig_kernels(hlo: str) -> set[str]:
@@ -239,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         if args.breakdown:
             hlo = passes.lower(p, lanes).compile().as_text()
+            loops = hlo.count(" while(")
+            print(f"  {small_calls(hlo)} of the pass's {loops} loops compiled as one call", flush=True)
             rows, trig = breakdown(passes, (p, lanes), hlo)
             for name, us, kernels in rows[:12]:
                 print(f"  {name[:70]:70s} {us:8.1f} µs per pass (traced), {kernels:5.0f} kernels")

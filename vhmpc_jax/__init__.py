@@ -31,9 +31,12 @@ def _cpu_devices() -> None:
 # the loop reads and writes fewer bytes than this threshold: then the whole loop is compiled
 # into one function (a "small call"). The solver's loops over the stages (the rollouts, the
 # Riccati recursions, the LQ forward pass, the adjoint) run about ten small kernels per
-# stage, whose dispatches cost more than their arithmetic; the threshold is above every one
-# of them, so each loop is one call (docs/jax.md, "Loops as one call").
-SMALL_LOOP_BYTES = 10_000_000
+# stage, whose dispatches cost more than their arithmetic; at 1 MB every one of them is one
+# call up to 128 lanes a device. Not higher: a loop over a whole episode's steps compiled
+# as one function makes LLVM take several times as long over it (the gradient programs of
+# the differentiable loop), and 1 MB leaves those loops as they were (docs/jax.md, "Loops
+# as one call").
+SMALL_LOOP_BYTES = 1_000_000
 _SMALL_LOOP_KEY = "xla_cpu_small_while_loop_byte_threshold"
 
 
