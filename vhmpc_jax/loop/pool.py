@@ -719,18 +719,14 @@ def make_pool_runner(
         raise ValueError(f"make_pool_runner: priority {priority!r}: expected one of {', '.join(PRIORITIES)}")
     jitted, n_dev = pooled(robot, st, lanes, share, classes, class_shares)
 
-    def run(params: EpisodeParams, count: int | None = None, stats: bool = False, key=None):
-        """The Traces (NumPy arrays) of the first ``count`` episodes (all by default; the
-        others are padding that keeps the shape, and the compilation, and costs no lane
-        time); ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices,
-        "passes_per_device"}); ``key`` (count,): the episodes' priority, lowest first
-        (instead of ``priority``'s)."""
+    def arguments(params: EpisodeParams, count: int | None = None, key=None):
+        """(the jitted program's arguments, the permutation that puts its results back in
+        the episodes' order, count): the episodes padded, dealt and ordered."""
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)
         E = e + pad
         order = deal(params, count, n_dev, share, share_runs, priority, key)
-        inverse = np.argsort(order)
         params = jax.tree.map(lambda a: a[order], params)
         args = (params, jnp.asarray(order < count))
         if share:
@@ -740,6 +736,15 @@ def make_pool_runner(
                 for d in range(n_dev)
             ]
             args += (jnp.asarray(np.concatenate(local)),)
+        return args, np.argsort(order), count
+
+    def run(params: EpisodeParams, count: int | None = None, stats: bool = False, key=None):
+        """The Traces (NumPy arrays) of the first ``count`` episodes (all by default; the
+        others are padding that keeps the shape, and the compilation, and costs no lane
+        time); ``stats``: (Traces, {"passes", "lane_passes"} summed over the devices,
+        "passes_per_device"}); ``key`` (count,): the episodes' priority, lowest first
+        (instead of ``priority``'s)."""
+        args, inverse, count = arguments(params, count, key)
         # to the host first: reordering a sharded result would be a program with
         # collectives across the devices, and a device that finishes its pool much later
         # than the others (more than XLA's CPU rendezvous timeout of 40 s) aborts it.
@@ -759,6 +764,7 @@ def make_pool_runner(
         return out
 
     run.jitted = jitted
+    run.arguments = arguments  # (for experiments.compile_parts: the program's stages, timed)
     return run
 
 
