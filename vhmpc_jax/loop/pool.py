@@ -353,8 +353,11 @@ def run_pool(
     cls_of = lambda n: jnp.searchsorted(jnp.asarray(lengths, jnp.int32), n).astype(jnp.int32)  # noqa: E731
     inits = jax.vmap(lambda p: Loop(robot, st, p).init())
     first = take(jnp.arange(1))
+    # the shapes of a step's record and of a final carry, from the end of a step alone
+    # (tracing a whole pass for them cost as much as tracing each width's pass)
     _, rec0, _, _, carry0 = jax.eval_shape(
-        lambda p: _pass(robot, st, p, start(p, jnp.arange(1), None)), first
+        lambda p: jax.vmap(lambda p, ln: _end_step(robot, st, p, ln, True))(p, start(p, jnp.arange(1), None)),
+        first,
     )
     rec0, carry0 = (
         jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), t) for t in (rec0, carry0)

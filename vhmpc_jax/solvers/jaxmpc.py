@@ -37,6 +37,7 @@ Everything here is for one problem; batching is ``jax.vmap`` at the edge.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -126,6 +127,18 @@ def step(w: Weights, x, u, ops=None):
     return rk4_step(ops or OPS, x, u, w.period)
 
 
+# A few functions that the pool's program calls at many sites are jitted where they are
+# defined (``_traced_once``). A jit inside a jit is inlined by XLA, so the compiled program
+# and its results are the same to the bit; what changes is that JAX traces each of these
+# once per argument shapes instead of once per call site (the riccati recursion alone has
+# some 28 sites in a pool's program: the inertia search's trial shifts at each width). At
+# batch 50 that cuts the pool's tracing by about a third (docs/jax.md, "Tracing once";
+# ``python -m experiments.compile_parts``).
+def _traced_once(*static):
+    return functools.partial(jax.jit, static_argnames=static)
+
+
+@_traced_once()
 def rollout(w: Weights, x0, U):
     """States (N+1, 3) of the RK4 rollout of controls U (N, 2) from x0."""
 
@@ -165,6 +178,7 @@ def activity(m, valid):
     return jnp.broadcast_to(valid[None, :], (m.shape[0], valid.shape[0]))
 
 
+@_traced_once("temperature")
 def objective(w: Weights, X, U, goal, n, temperature: float = 0.0):
     """The MPC cost of :mod:`vhmpc_jax.problem` over the first n stages, terminal on x_n."""
     m, t = masks(n, U.shape[0], temperature)
@@ -179,6 +193,7 @@ def _weigh(mask, v):
     return jnp.where(mask, v, 0.0) if mask.dtype == jnp.bool_ else mask * v
 
 
+@_traced_once("temperature", "relax")
 def constraint_values(w: Weights, obs: Obstacles, X, U, n, temperature: float = 0.0, relax: float = 1.0):
     """Constraint values (N, C) and their activity mask (stage < n and slot valid)."""
     c = jax.vmap(lambda x, x1: stage_constraints(w, obs, x, x1))(X[:-1], X[1:])
@@ -369,6 +384,7 @@ def _mm(a, b):
     return sum(a[:, j, None] * b[None, j, :] for j in range(a.shape[1]))
 
 
+@_traced_once()
 def riccati(A, B, Q, q, PN, pN, delta):
     """Backward Riccati recursion of the LQ model with δ added to every u-block.
 
