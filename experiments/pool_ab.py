@@ -18,6 +18,9 @@ and the mean of ``new`` over ``base``. Variants (``--variant``):
   kernel each), ``new`` with :func:`vhmpc_jax.solvers.jaxmpc._mm`.
 - ``trig``: ``base`` takes sin and cos from ``jnp.sin``/``jnp.cos`` (the C library's),
   ``new`` from :mod:`vhmpc_jax.trig` (:func:`experiments.profile_pool.libm_trig`).
+- ``correction``: ``base`` runs the inertia correction in one round of gathered lanes
+  where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
+  many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
 
 A diagnostic, not a test.
 """
@@ -30,6 +33,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from experiments.profile_pool import libm_trig
@@ -49,6 +53,34 @@ def dot_products():
         yield
     finally:
         jaxmpc._mm = saved
+
+
+def all_or_gathered(every, system, plain, need):
+    """:func:`vhmpc_jax.loop.pool.corrected` as it was before 2026-12-20: the lanes in need
+    gathered into one round of :func:`pool.correction_width` lanes where they fit, else
+    the correction in every lane (a second copy of it in the program)."""
+    L = need.shape[0]
+    W = pool.correction_width(L)
+    if W >= L:
+        return every(*system)
+
+    def gathered():
+        at = jnp.nonzero(need, size=W, fill_value=L)[0]
+        Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
+        return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
+
+    return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+
+
+@contextlib.contextmanager
+def two_corrections():
+    """Within: the pool's inertia correction as :func:`all_or_gathered`."""
+    saved = pool.corrected
+    pool.corrected = all_or_gathered
+    try:
+        yield
+    finally:
+        pool.corrected = saved
 
 
 def timed_run(runner, params, batch: int, name: str) -> dict:
@@ -95,7 +127,7 @@ def compare(runs: list[dict]) -> dict:
     return summary
 
 
-VARIANTS = {"products": dot_products, "trig": libm_trig}
+VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections}
 
 
 def main(argv: list[str] | None = None) -> int:

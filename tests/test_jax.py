@@ -670,7 +670,7 @@ def test_runner_uses_the_devices_of_several_processes(kind, runner, train, evalu
 
 def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, train):
     # pool._advance_lanes runs the inertia correction only in the busy lanes whose system
-    # is indefinite, gathered into correction_width(L) lanes (all L where more need it):
+    # is indefinite, gathered into correction_width(L) lanes (rounds of them where more need it):
     # each lane's iteration must be the one the vmapped per-lane iteration gives it, in
     # passes where no lane, a few lanes and more lanes than the width need it (all three
     # must occur below). Tolerance 1e-9: the same arithmetic over batches of other sizes,

@@ -137,8 +137,8 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     """One interior-point iteration in every lane (``p``, ``lane``: a leading axis L),
     as :func:`_advance` under ``vmap``, but the inertia correction of an indefinite
     system (:func:`jaxmpc.corrected_gains`: some 18 Riccati recursions) runs only in the
-    busy lanes that need it, gathered into :func:`correction_width` lanes (all L where
-    more need it). Along the bench's closed loops about 4 % of the lanes' iterations need
+    busy lanes that need it, gathered into :func:`correction_width` lanes (in rounds of
+    that many where more need it, :func:`corrected`). Along the bench's closed loops about 4 % of the lanes' iterations need
     it, so 16 lanes without the gathering ran it in some 40 % of the passes, at about the
     cost of the rest of the iteration each time (docs/jax.md)."""
     opt = st.solver
@@ -146,21 +146,9 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     need = lane.busy & ~sys.definite
-    L, W = need.shape[0], correction_width(need.shape[0])
     plain = (sys.K, sys.k)  # where no lane needs it: the test's gains, unused
     every = jax.vmap(lambda *a: jaxmpc.corrected_gains(opt, *a))
-
-    def gathered():
-        at = jnp.nonzero(need, size=W, fill_value=L)[0]
-        Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
-        return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
-
-    def some():
-        if W >= L:
-            return every(*system)
-        return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
-
-    Kc, kc = jax.lax.cond(jnp.any(need), some, lambda: plain)
+    Kc, kc = jax.lax.cond(jnp.any(need), lambda: corrected(every, system, plain, need), lambda: plain)
 
     def finish(p, ln, lin, sys, Kc, kc):
         pb = _problem(Loop(robot, st, p), ln.c, ln.q)
@@ -170,6 +158,31 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
         return ln._replace(it=it, count=count), it.done | (count >= opt.iters)
 
     return jax.vmap(finish)(p, lane, lin, sys, Kc, kc)
+
+
+def corrected(every, system, plain, need):
+    """The gains (K, k) of every lane: ``every(*system)`` (the inertia correction, vmapped
+    over lanes) where ``need``, ``plain`` elsewhere. The lanes that need it are gathered
+    into :func:`correction_width` lanes at a time, in as many rounds as it takes: most
+    passes need one round (along the bench's closed loops about 4 % of the lanes'
+    iterations need the correction). One width of the correction is compiled; before
+    2026-12-20 a pass with more lanes in need than the width ran it in all lanes
+    instead, a second copy of the correction's some 18 recursions in the program
+    (docs/jax.md, "One copy of the inertia correction")."""
+    L = need.shape[0]
+    W = correction_width(L)
+    if W >= L:
+        return every(*system)
+
+    def round_(carry):
+        K, k, left = carry
+        at = jnp.nonzero(left, size=W, fill_value=L)[0]
+        Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
+        done = left.at[at].set(False, mode="drop")
+        return K.at[at].set(Kw, mode="drop"), k.at[at].set(kw, mode="drop"), done
+
+    K, k, _ = jax.lax.while_loop(lambda c: jnp.any(c[2]), round_, (*plain, need))
+    return K, k
 
 
 def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved):
