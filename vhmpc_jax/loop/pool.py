@@ -139,8 +139,9 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     system (:func:`jaxmpc.corrected_gains`: some 18 Riccati recursions) runs only in the
     busy lanes that need it, gathered into :func:`correction_width` lanes (in rounds of
     that many where more need it, :func:`corrected`). Along the bench's closed loops
-    about 4 % of the lanes' iterations need it, so 16 lanes without the gathering ran it in some 40 % of the passes, at about the
-    cost of the rest of the iteration each time (docs/jax.md)."""
+    about 4 % of the lanes' iterations need it, so 16 lanes without the gathering ran
+    it in some 40 % of the passes, at about the cost of the rest of the iteration each
+    time (docs/jax.md)."""
     opt = st.solver
     lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     sm = lin.model
