@@ -1,7 +1,8 @@
 """Where the bench's compile time goes: tracing, lowering and XLA's compilation of the
 bench's pool, timed apart (docs/jax.md).
 
-    python -m experiments.compile_parts [--batches 50,500,2000] [--runs 1] [--out DIR]
+    python -m experiments.compile_parts [--batches 50,500,2000] [--runs 1] [--base VARIANT]
+                                        [--out DIR]
 
 For each batch the program is the one ``python -m vhmpc_jax.bench`` compiles: the sharing
 pool at the bench's default widths (:func:`vhmpc_jax.loop.pool.default_lanes`) over the
@@ -13,19 +14,25 @@ caches cleared before each run, the persistent compilation cache off):
 - ``compile_s``: XLA's compilation (its HLO passes run on one core, LLVM's code
   generation on several).
 
-The bench's ``compile_s`` is about their sum (its first call less its best run). Each
-run's figures are printed and written to ``compile_parts.json`` under ``--out``, with the
-machine's description. A diagnostic, not a test.
+The bench's ``compile_s`` is about their sum (its first call less its best run). With
+each run come the compiled program's HLO instruction count and the temporary buffer XLA
+allocates for it (``temp_bytes``, from ``memory_analysis()``). ``--base VARIANT``
+compiles the code before one of :mod:`experiments.pool_ab`'s changes (its ``base``)
+instead of the code as it is. Each run's figures are printed and written to
+``compile_parts.json`` under ``--out``, with the machine's description. A diagnostic, not
+a test.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 
 import jax
 
+from experiments import pool_ab
 from vhmpc_jax import bench, compile_cache
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
@@ -49,6 +56,7 @@ def parts(runner, args) -> dict:
         "compile_s": t3 - t2,
         "total_s": t3 - t0,
         "hlo_instructions": compiled.as_text().count(" = "),
+        "temp_bytes": int(compiled.memory_analysis().temp_size_in_bytes),
     }
 
 
@@ -58,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--batches", default="50,500,2000", help="comma-separated batch sizes")
     ap.add_argument("--runs", type=int, default=1, help="cold runs per batch")
+    ap.add_argument("--base", choices=sorted(pool_ab.VARIANTS), help="the code before this pool_ab change")
     ap.add_argument("--out", default="runs/compile_parts")
     args = ap.parse_args(argv)
     try:
@@ -69,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     robot, train, st = bench.training_setup([])
     pop = bench.draw_population(max(batches), 0)
     rows = []
-    with compile_cache.disabled():
+    code = pool_ab.VARIANTS[args.base]() if args.base else contextlib.nullcontext()
+    with compile_cache.disabled(), code:
         for b in batches:
             lanes = pool.default_lanes(b, 1)
             runner = pool.make_pool_runner(robot, st, lanes, share=True)
@@ -79,13 +89,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"batch {b} (lanes {','.join(map(str, lanes))}), run {r}: trace {row['trace_s']:.1f} s, "
                     f"lower {row['lower_s']:.1f} s, XLA compile {row['compile_s']:.1f} s, "
-                    f"total {row['total_s']:.1f} s ({row['hlo_instructions']} HLO instructions)",
+                    f"total {row['total_s']:.1f} s ({row['hlo_instructions']} HLO instructions, "
+                    f"{row['temp_bytes'] / 2**20:.1f} MiB of temporaries)",
                     flush=True,
                 )
                 rows.append(row)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_json({"runs": rows, "machine": describe()}, out / "compile_parts.json")
+    write_json({"base": args.base, "runs": rows, "machine": describe()}, out / "compile_parts.json")
     return 0
 
 
