@@ -50,7 +50,8 @@ def dot_products():
     saved = jaxmpc._mm
     jaxmpc._mm = lambda a, b: a @ b
     try:
-        yield
+        with jaxmpc.fresh_traces():  # the jitted recursions traced anew, with these products
+            yield
     finally:
         jaxmpc._mm = saved
 

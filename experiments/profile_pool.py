@@ -136,7 +136,8 @@ def libm_trig():
     saved = jaxmpc.OPS, batched.OPS
     jaxmpc.OPS = batched.OPS = dataclasses.replace(saved[0], sin=jnp.sin, cos=jnp.cos)
     try:
-        yield
+        with jaxmpc.fresh_traces():  # the jitted rollout traced anew, with these functions
+            yield
     finally:
         jaxmpc.OPS, batched.OPS = saved
 

@@ -238,6 +238,33 @@ def test_small_products_equal_matrix_products(m, k, n, seed):
     assert np.abs(got - want).max() <= 1e-14 * scale
 
 
+def test_fresh_traces_retrace_what_a_patch_changes_and_leave_the_jits_outside(monkeypatch):
+    # jaxmpc.riccati is jitted where it is defined (traced once per shapes); the
+    # experiments that patch what it calls (here its small products, as pool_ab's
+    # "products" variant does) trace it within jaxmpc.fresh_traces(). Inside, the patch
+    # must show in a new trace (a dot_general); before and after, the same call must give
+    # the jit's own trace (no dot_general), with the same values throughout.
+    N = 5
+    rng = np.random.default_rng(0)
+    args = tuple(
+        jnp.asarray(rng.normal(size=s)) for s in ((N, 3, 3), (N, 3, 2), (N, 5, 5), (N, 5), (3, 3), (3,))
+    ) + (0.1,)
+
+    def prims():
+        # a new lambda each time: make_jaxpr caches traces by the function it is given
+        text = str(jax.make_jaxpr(lambda *a: jaxmpc.riccati(*a))(*args))
+        return "dot_general" in text, np.asarray(jaxmpc.riccati(*args)[0])
+
+    before, k_before = prims()
+    monkeypatch.setattr(jaxmpc, "_mm", lambda a, b: a @ b)
+    with jaxmpc.fresh_traces():
+        inside, k_inside = prims()
+    after, k_after = prims()
+    assert (before, inside, after) == (False, True, False)
+    assert np.allclose(k_inside, k_before, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(k_after, k_before)
+
+
 def test_riccati_inertia_tests_decide_as_the_dense_system(evaluation, robot):
     # The Riccati step must take the dense method's decision under each inertia test
     # (Options.inertia_test): where K is positive definite, "ipopt" solves K Δu = r

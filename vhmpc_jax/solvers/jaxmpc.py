@@ -36,6 +36,7 @@ Everything here is for one problem; batching is ``jax.vmap`` at the edge.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from typing import NamedTuple
@@ -129,13 +130,39 @@ def step(w: Weights, x, u, ops=None):
 
 # A few functions that the pool's program calls at many sites are jitted where they are
 # defined (``_traced_once``). A jit inside a jit is inlined by XLA, so the compiled program
-# and its results are the same to the bit; what changes is that JAX traces each of these
-# once per argument shapes instead of once per call site (the riccati recursion alone has
-# some 28 sites in a pool's program: the inertia search's trial shifts at each width). At
-# batch 50 that cuts the pool's tracing by about a third (docs/jax.md, "Tracing once";
-# ``python -m experiments.compile_parts``).
+# is the same (at batch 50 its results were equal to the bit); what changes is that JAX
+# traces each of these once per argument shapes instead of once per call site (the
+# riccati recursion alone has some 28 sites in a pool's program: the inertia search's
+# trial shifts at each width). That cuts the pool's tracing by about two fifths
+# (docs/jax.md, "Tracing once"; ``python -m experiments.compile_parts``).
+_TRACED_ONCE: dict[str, tuple[str, ...]] = {}  # name → its static arguments
+
+
 def _traced_once(*static):
-    return functools.partial(jax.jit, static_argnames=static)
+    def wrap(fn):
+        _TRACED_ONCE[fn.__name__] = static
+        return jax.jit(fn, static_argnames=static)
+
+    return wrap
+
+
+@contextlib.contextmanager
+def fresh_traces():
+    """Within: each ``_traced_once`` function is a new jit of a new function object that
+    calls the same code, so that what is traced here is traced anew. For the experiments
+    that patch what these functions call (``_mm``, ``OPS``): JAX caches a trace by the
+    Python function (a second ``jax.jit`` of the same function shares it) and does not
+    see such a patch, so it would hand the patched trace to the code outside, or the
+    unpatched one inside. The jits outside are left as they were."""
+    here = globals()
+    saved = {name: here[name] for name in _TRACED_ONCE}
+    for name, static in _TRACED_ONCE.items():
+        fn = saved[name].__wrapped__
+        here[name] = jax.jit(functools.wraps(fn)(lambda *a, fn=fn, **k: fn(*a, **k)), static_argnames=static)
+    try:
+        yield
+    finally:
+        here.update(saved)
 
 
 @_traced_once()
