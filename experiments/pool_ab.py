@@ -21,6 +21,9 @@ and the mean of ``new`` over ``base``. Variants (``--variant``):
 - ``correction``: ``base`` runs the inertia correction in one round of gathered lanes
   where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
   many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
+- ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
+  its code (:func:`coded_kinds`), ``new`` the training scenario's one kind, the box's
+  (``Static.obstacle_kind``, which the bench's setup sets).
 
 A diagnostic, not a test.
 """
@@ -71,6 +74,19 @@ def all_or_gathered(every, system, plain, need):
         return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
 
     return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+
+
+@contextlib.contextmanager
+def coded_kinds():
+    """Within: every slot's kind from its code (both distances evaluated, one selected),
+    whatever static kind the obstacles carry, as before ``Static.obstacle_kind``."""
+    saved = jaxmpc.Obstacles.slot_kind
+    jaxmpc.Obstacles.slot_kind = lambda self, code: code
+    try:
+        with jaxmpc.fresh_traces():  # constraint_values traced anew, with the coded kinds
+            yield
+    finally:
+        jaxmpc.Obstacles.slot_kind = saved
 
 
 @contextlib.contextmanager
@@ -128,7 +144,7 @@ def compare(runs: list[dict]) -> dict:
     return summary
 
 
-VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections}
+VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections, "kinds": coded_kinds}
 
 
 def main(argv: list[str] | None = None) -> int:

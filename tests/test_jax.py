@@ -16,7 +16,7 @@ from vhmpc_jax.horizon import algorithm1, carry_over, warm_start
 from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.metrics import hausdorff
-from vhmpc_jax.obstacles import pack
+from vhmpc_jax.obstacles import Obstacle, pack
 from vhmpc_jax.ops import NUMPY
 from vhmpc_jax.solvers import jaxmpc
 from vhmpc_jax.solvers.ipopt import IpoptMPC
@@ -152,6 +152,60 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
     for got, want in zip((d.c, d.J, d.f, d.grad_f, d.hess_l), want_all, strict=True):
         scale = 1.0 + float(jnp.max(jnp.abs(want)))
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
+
+
+@functools.cache
+def _fast_derivatives(robot):
+    return _autodiff_reference(robot)[1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    kind=st.sampled_from(["box", "circle"]),
+    count=st.integers(1, CAP),
+    n=st.integers(1, N_MAX),
+    cbf=st.booleans(),
+)
+def test_one_static_obstacle_kind_gives_the_coded_kinds_derivatives(robot, seed, kind, count, n, cbf):
+    # Static.obstacle_kind: where every obstacle is of one kind the solver evaluates that
+    # kind's distance alone; its constraints and derivatives must be those of the coded
+    # slots (both distances, one selected). Tolerance: the selected values are the same
+    # arithmetic, but XLA fuses the two programs apart, so float64 rounding.
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(count):
+        c, h = rng.uniform(1.0, 6.0, size=2), rng.uniform(0.1, 0.8, size=2)
+        box = Obstacle.box(tuple(c - h), tuple(c + h))
+        obstacles.append(box if kind == "box" else Obstacle.circle(tuple(c), h[0]))
+    codes, params, valid = (jnp.asarray(a) for a in pack(tuple(obstacles), CAP))
+    fast = _fast_derivatives(robot)  # one compilation per kind for every drawn example
+    x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
+    U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
+    z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
+    goal, gamma = jnp.asarray([7.0, 7.0, 0.0]), robot.cbf_gamma if cbf else 1.0
+    one = fast(gamma, jaxmpc.Obstacles(codes, params, valid, kind), goal, x0, n, U, z, 0.0)
+    coded = fast(gamma, jaxmpc.Obstacles(codes, params, valid), goal, x0, n, U, z, 0.0)
+    for got, want in zip(one, coded, strict=True):
+        scale = 1.0 + float(jnp.max(jnp.abs(want)))
+        assert float(jnp.max(jnp.abs(got - want))) <= 1e-13 * scale
+
+
+def test_runners_refuse_episodes_with_an_obstacle_of_another_kind_than_the_static_one(
+    train, evaluation, robot
+):
+    # A program built for box obstacles only would take a circle for a box: the batched
+    # runner and the pool refuse such episodes, naming the slot, before they compile.
+    st_box = _loop_static(robot)._replace(obstacle_kind="box")
+    mixed = jax.tree.map(
+        jnp.asarray,
+        batched.stack([batched.episode_params(s, robot, None, False, CAP) for s in (train, evaluation)]),
+    )
+    for run in (batched.make_runner(robot, st_box), pool.make_pool_runner(robot, st_box, (2,))):
+        with pytest.raises(ValueError, match=r"slot \(1, 1\) is a circle.*box obstacles only"):
+            run(mixed)
+    with pytest.raises(ValueError, match="unknown static obstacle kind 'cone'"):
+        batched.make_runner(robot, _loop_static(robot)._replace(obstacle_kind="cone"))(mixed)
 
 
 @settings(max_examples=40, deadline=None)

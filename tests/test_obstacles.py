@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax.obstacles import EPS, Obstacle, box_sd, circle_sd, distances
+from vhmpc_jax.obstacles import EPS, Obstacle, box_sd, circle_sd, distances, one_kind
 from vhmpc_jax.ops import NUMPY, casadi_ops
 
 # Boundary sampled every 0.2 mm: the sampled distance overestimates the true one by at
@@ -107,3 +107,14 @@ def test_distances_stack_in_file_order(evaluation):
     d = distances(evaluation.obstacles, np.array([[5.0, 5.0], [1.0, 1.0]]))
     assert d.shape == (2, 3)
     assert np.isclose(d[0, 1], 0.5)  # 1 m above the circle's centre, radius 0.5
+
+
+def test_one_kind_names_the_kind_every_obstacle_shares(train, evaluation):
+    # Static.obstacle_kind: the training scenario's one box gives "box"; the evaluation
+    # scenario's boxes and circle mix; circles alone give "circle"; no obstacles, None.
+    circles = (Obstacle.circle((1.0, 1.0), 0.5), Obstacle.circle((3.0, 2.0), 0.2))
+    assert one_kind([train.obstacles]) == "box"
+    assert one_kind([train.obstacles, evaluation.obstacles]) is None
+    assert one_kind([circles]) == "circle"
+    assert one_kind([circles, train.obstacles]) is None
+    assert one_kind([(), ()]) is None

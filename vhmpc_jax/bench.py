@@ -40,6 +40,7 @@ from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import append_json_line, write_json
 from vhmpc_jax.loop import batched, pool
+from vhmpc_jax.obstacles import one_kind
 from vhmpc_jax.solvers import jaxmpc
 
 PAPER_EVALUATIONS = 10_050
@@ -85,7 +86,7 @@ def training_setup(items: list[str], **solver) -> tuple:
     overrides = solver_options(items)
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
-    st = batched.static_for(robot, train.time_limit, "fixed")
+    st = batched.static_for(robot, train.time_limit, "fixed", obstacle_kind=one_kind([train.obstacles]))
     return robot, train, st._replace(solver=st.solver._replace(**solver, **overrides))
 
 

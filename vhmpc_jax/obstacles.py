@@ -126,6 +126,33 @@ def pack(obstacles: tuple[Obstacle, ...], capacity: int) -> tuple[np.ndarray, np
     return codes, params, valid
 
 
+def one_kind(obstacle_sets) -> Kind | None:
+    """The kind every obstacle of these sets (iterables of :class:`Obstacle`) has, or
+    None where they mix kinds or hold none: the static kind a compiled solver may take
+    (:class:`vhmpc_jax.solvers.jaxmpc.Obstacles`), which then evaluates one distance per
+    slot instead of both."""
+    kinds = {ob.kind for obs in obstacle_sets for ob in obs}
+    return kinds.pop() if len(kinds) == 1 else None
+
+
+def check_kind(codes: Any, valid: Any, kind: Kind | None, what: str) -> None:
+    """Raise ValueError unless every valid slot of ``codes``/``valid`` (..., C) is an
+    obstacle of the static ``kind`` (nothing to check where it is None)."""
+    if kind is None:
+        return
+    if kind not in KIND_CODES:
+        raise ValueError(f"{what}: unknown static obstacle kind {kind!r}; expected None, 'box' or 'circle'")
+    codes, valid = np.asarray(codes), np.asarray(valid, bool)
+    wrong = valid & (codes != KIND_CODES[kind])
+    if wrong.any():
+        at = tuple(int(i) for i in np.argwhere(wrong)[0])
+        name = {v: k for k, v in KIND_CODES.items()}.get(int(codes[at]), f"code {int(codes[at])}")
+        raise ValueError(
+            f"{what}: obstacle slot {at} is a {name}, but the program was built for {kind} obstacles "
+            f"only (Static.obstacle_kind); build it with obstacle_kind=None for mixed kinds"
+        )
+
+
 def distances(obstacles: tuple[Obstacle, ...], p: np.ndarray) -> np.ndarray:
     """sd of points ``p`` (..., 2) to every obstacle: shape (..., n_obstacles), NumPy."""
     p = np.asarray(p, dtype=float)

@@ -29,7 +29,7 @@ from vhmpc_jax import hosts
 from vhmpc_jax.config import RobotConfig, Scenario
 from vhmpc_jax.dynamics import rk4_step
 from vhmpc_jax.horizon import algorithm1, carry_over_indices
-from vhmpc_jax.obstacles import pack, signed_distance
+from vhmpc_jax.obstacles import check_kind, pack, signed_distance
 from vhmpc_jax.obstacles import sizes as obstacle_sizes
 from vhmpc_jax.ops import jax_ops
 from vhmpc_jax.problem import SolveStatus
@@ -106,6 +106,11 @@ class Static(NamedTuple):
     tau_a: float = 0.0
     tau_b: float = 0.0
     substeps: int = 1
+    # The obstacles' kind where every episode's obstacles are of one kind ("box" or
+    # "circle"; obstacles.one_kind): the solver then evaluates that kind's distance alone
+    # in every slot. None: the kind each slot's code names (both distances, one selected).
+    # The runners refuse episodes with a valid slot of another kind.
+    obstacle_kind: str | None = None
 
 
 def weights(robot: RobotConfig, gamma) -> jaxmpc.Weights:
@@ -136,9 +141,15 @@ def _headings(p: EpisodeParams, x):
 
 
 def static_for(
-    robot: RobotConfig, time_limit: float, mode: str, solver: jaxmpc.Options | None = None
+    robot: RobotConfig,
+    time_limit: float,
+    mode: str,
+    solver: jaxmpc.Options | None = None,
+    obstacle_kind: str | None = None,
 ) -> Static:
-    """The static settings of episodes up to ``time_limit`` in plant ``mode`` (fixed|realtime)."""
+    """The static settings of episodes up to ``time_limit`` in plant ``mode``
+    (fixed|realtime); ``obstacle_kind`` as :attr:`Static.obstacle_kind` (for scenarios,
+    ``obstacles.one_kind(s.obstacles for s in scenarios)``)."""
     solver = solver or jaxmpc.Options(n_max=robot.horizon_max)
     common = (
         robot.horizon_max,
@@ -149,7 +160,7 @@ def static_for(
         solver,
     )
     if mode == "fixed":
-        return Static(int(np.ceil(time_limit / robot.period - 1e-9)), *common)
+        return Static(int(np.ceil(time_limit / robot.period - 1e-9)), *common, obstacle_kind=obstacle_kind)
     from vhmpc_jax.loop.reference import timing_model  # (the reference imports CasADi)
 
     tm = timing_model()
@@ -162,6 +173,7 @@ def static_for(
         tau_a=tm.a,
         tau_b=tm.b,
         substeps=max(1, int(np.ceil(tau_max / robot.period - 1e-9))),
+        obstacle_kind=obstacle_kind,
     )
 
 
@@ -218,7 +230,7 @@ class Loop:
     def __init__(self, robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None):
         self.robot, self.st, self.p, self.policy, self.theta = robot, st, p, policy, theta
         self.w = weights(robot, p.gamma)
-        self.obs = jaxmpc.Obstacles(p.codes, p.params, p.valid)
+        self.obs = jaxmpc.Obstacles(p.codes, p.params, p.valid, st.obstacle_kind)
         self.sizes = obstacle_sizes(jnp, p.codes, p.params)
 
     def init(self) -> Carry:
@@ -518,6 +530,7 @@ def make_runner(robot: RobotConfig, st: Static):
     jitted, n_dev = sharded(robot, st)
 
     def run(params: EpisodeParams) -> Trace:
+        check_kind(params.codes, params.valid, st.obstacle_kind, "the batched loop's episodes")
         b = params.start.shape[0]
         params, pad = pad_batch(params, n_dev)
         if hosts.process_count() > 1:

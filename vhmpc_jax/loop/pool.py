@@ -51,6 +51,7 @@ from vhmpc_jax.loop.batched import (
     pad_batch,
     trace_of,
 )
+from vhmpc_jax.obstacles import check_kind
 from vhmpc_jax.solvers import jaxmpc
 
 DEVICE_AXIS = "devices"
@@ -739,6 +740,7 @@ def make_pool_runner(
     def arguments(params: EpisodeParams, count: int | None = None, key=None):
         """(the jitted program's arguments, the permutation that puts its results back in
         the episodes' order, count): the episodes padded, dealt and ordered."""
+        check_kind(params.codes, params.valid, st.obstacle_kind, "the pool's episodes")
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)

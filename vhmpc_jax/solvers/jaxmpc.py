@@ -94,12 +94,27 @@ class Weights(NamedTuple):
     gamma: jax.Array  # () CBF γ; 1.0 gives the plain constraint
 
 
-class Obstacles(NamedTuple):
-    """Obstacles padded to a static capacity C (see :func:`vhmpc_jax.obstacles.pack`)."""
+@functools.partial(
+    jax.tree_util.register_dataclass, data_fields=["codes", "params", "valid"], meta_fields=["kind"]
+)
+@dataclasses.dataclass(frozen=True)
+class Obstacles:
+    """Obstacles padded to a static capacity C (see :func:`vhmpc_jax.obstacles.pack`).
+
+    ``kind`` is static: None evaluates every slot as the kind its (traced) code names,
+    which computes both distances and selects one; ``"box"`` or ``"circle"`` evaluates
+    every slot as that kind and ignores the codes, for obstacle sets of one kind
+    (:func:`vhmpc_jax.obstacles.one_kind`; the runners check the codes against it).
+    """
 
     codes: jax.Array  # (C,) int32
     params: jax.Array  # (C, 4)
     valid: jax.Array  # (C,) bool
+    kind: str | None = None
+
+    def slot_kind(self, code):
+        """What the obstacle functions get as a slot's kind: the static kind, else its code."""
+        return code if self.kind is None else self.kind
 
 
 class Solution(NamedTuple):
@@ -182,7 +197,7 @@ def stage_constraints(w: Weights, obs: Obstacles, x, x1):
     x_{k+1} = x1 = RK4(x_k, u_k) (the rollout's next state)."""
 
     def one(code, params):
-        return problem.obstacle_constraint(OPS, code, params, x, x1, w.radius, w.gamma)
+        return problem.obstacle_constraint(OPS, obs.slot_kind(code), params, x, x1, w.radius, w.gamma)
 
     return jax.vmap(one)(obs.codes, obs.params)
 
@@ -289,7 +304,7 @@ def stage_model(
     def clearances(pos):
         """problem.clearance (C,) of every slot at a position (it reads only px, py)."""
         x = jnp.concatenate([pos, jnp.zeros(1, dt)])
-        one = lambda code, prm: problem.clearance(OPS, code, prm, x, w.radius)  # noqa: E731
+        one = lambda code, prm: problem.clearance(OPS, obs.slot_kind(code), prm, x, w.radius)  # noqa: E731
         return jax.vmap(one)(obs.codes, obs.params)
 
     def cost(y):

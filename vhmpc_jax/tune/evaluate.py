@@ -113,12 +113,17 @@ class JaxEvaluator(Evaluator):
         import jax.numpy as jnp
 
         from vhmpc_jax.loop import batched, pool
+        from vhmpc_jax.obstacles import one_kind
         from vhmpc_jax.tune.episode_cache import EpisodeCache
 
         self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
         robot = cfg.robot
         self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
-        self.static = batched.static_for(robot, max(s.time_limit for s in cfg.scenarios), "fixed")
+        # one distance per slot where every scenario's obstacles are of one kind
+        kind = one_kind(s.obstacles for s in cfg.scenarios)
+        self.static = batched.static_for(
+            robot, max(s.time_limit for s in cfg.scenarios), "fixed", obstacle_kind=kind
+        )
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
         self._pool = pool
         self._runners: dict = {}
