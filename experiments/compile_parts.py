@@ -66,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--batches", default="50,500,2000", help="comma-separated batch sizes")
     ap.add_argument("--runs", type=int, default=1, help="cold runs per batch")
-    ap.add_argument("--base", choices=sorted(pool_ab.VARIANTS), help="the code before this pool_ab change")
+    variants = sorted(pool_ab.VARIANTS | pool_ab.STATIC_VARIANTS)
+    ap.add_argument("--base", choices=variants, help="the code before this pool_ab change")
     ap.add_argument("--out", default="runs/compile_parts")
     args = ap.parse_args(argv)
     try:
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     robot, train, st = bench.training_setup([])
     pop = bench.draw_population(max(batches), 0)
     rows = []
-    code = pool_ab.VARIANTS[args.base]() if args.base else contextlib.nullcontext()
+    code, st = pool_ab.base_of(args.base, st) if args.base else (contextlib.nullcontext(), st)
     with compile_cache.disabled(), code:
         for b in batches:
             lanes = pool.default_lanes(b, 1)

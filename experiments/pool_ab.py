@@ -22,8 +22,13 @@ and the mean of ``new`` over ``base``. Variants (``--variant``):
   where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
   many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
-  its code (:func:`coded_kinds`), ``new`` the training scenario's one kind, the box's
-  (``Static.obstacle_kind``, which the bench's setup sets).
+  its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
+  box's (as the bench's setup sets it).
+- ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
+  zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
+
+The first three change code (a context manager around ``base``'s tracing), the last two
+the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
 """
@@ -74,19 +79,6 @@ def all_or_gathered(every, system, plain, need):
         return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
 
     return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
-
-
-@contextlib.contextmanager
-def coded_kinds():
-    """Within: every slot's kind from its code (both distances evaluated, one selected),
-    whatever static kind the obstacles carry, as before ``Static.obstacle_kind``."""
-    saved = jaxmpc.Obstacles.slot_kind
-    jaxmpc.Obstacles.slot_kind = lambda self, code: code
-    try:
-        with jaxmpc.fresh_traces():  # constraint_values traced anew, with the coded kinds
-            yield
-    finally:
-        jaxmpc.Obstacles.slot_kind = saved
 
 
 @contextlib.contextmanager
@@ -144,12 +136,23 @@ def compare(runs: list[dict]) -> dict:
     return summary
 
 
-VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections, "kinds": coded_kinds}
+VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections}
+STATIC_VARIANTS = {
+    "kinds": lambda st: st._replace(obstacle_kind=None),
+    "plain": lambda st: st._replace(plain_only=False),
+}
+
+
+def base_of(variant: str, st):
+    """(a context manager to trace ``base`` in, ``base``'s Static) for ``variant``."""
+    if variant in STATIC_VARIANTS:
+        return contextlib.nullcontext(), STATIC_VARIANTS[variant](st)
+    return VARIANTS[variant](), st
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.pool_ab", description=__doc__.splitlines()[0])
-    ap.add_argument("--variant", choices=sorted(VARIANTS), required=True)
+    ap.add_argument("--variant", choices=sorted(VARIANTS | STATIC_VARIANTS), required=True)
     ap.add_argument("--batch", type=int, default=2000)
     ap.add_argument("--order", default="base,new,new,base,base,new", help="comma-separated runs: base or new")
     ap.add_argument("--out", default="runs/pool_ab")
@@ -163,9 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     runners, first = {}, {}
     for name in ("base", "new"):
         # each runner traces (and compiles) at its first call, under its variant's code
-        ctx = VARIANTS[args.variant]() if name == "base" else contextlib.nullcontext()
+        ctx, st_run = base_of(args.variant, st) if name == "base" else (contextlib.nullcontext(), st)
         with ctx:
-            runners[name] = pool.make_pool_runner(robot, st, lanes, share=True)
+            runners[name] = pool.make_pool_runner(robot, st_run, lanes, share=True)
             t0 = time.perf_counter()
             jax.block_until_ready(runners[name](params, args.batch))
             first[name] = time.perf_counter() - t0

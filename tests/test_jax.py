@@ -159,19 +159,25 @@ def _fast_derivatives(robot):
     return _autodiff_reference(robot)[1]
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     kind=st.sampled_from(["box", "circle"]),
     count=st.integers(1, CAP),
     n=st.integers(1, N_MAX),
+    static=st.sampled_from([(True, False), (False, True), (True, True)]),
     cbf=st.booleans(),
 )
-def test_one_static_obstacle_kind_gives_the_coded_kinds_derivatives(robot, seed, kind, count, n, cbf):
+def test_static_obstacle_kind_and_plain_constraints_give_the_general_derivatives(
+    robot, seed, kind, count, n, static, cbf
+):
     # Static.obstacle_kind: where every obstacle is of one kind the solver evaluates that
-    # kind's distance alone; its constraints and derivatives must be those of the coded
-    # slots (both distances, one selected). Tolerance: the selected values are the same
-    # arithmetic, but XLA fuses the two programs apart, so float64 rounding.
+    # kind's distance alone; Static.plain_only: without CBF (γ = 1) it leaves out the
+    # clearance at x_k that γ = 1 multiplies by 0. Either way the constraints and
+    # derivatives must be the general program's (coded slots: both distances, one
+    # selected; the CBF form). Tolerance: the same arithmetic, but XLA fuses the two
+    # programs apart, so float64 rounding.
+    one_kind, plain = static
     rng = np.random.default_rng(seed)
     obstacles = []
     for _ in range(count):
@@ -179,33 +185,45 @@ def test_one_static_obstacle_kind_gives_the_coded_kinds_derivatives(robot, seed,
         box = Obstacle.box(tuple(c - h), tuple(c + h))
         obstacles.append(box if kind == "box" else Obstacle.circle(tuple(c), h[0]))
     codes, params, valid = (jnp.asarray(a) for a in pack(tuple(obstacles), CAP))
-    fast = _fast_derivatives(robot)  # one compilation per kind for every drawn example
+    fast = _fast_derivatives(robot)  # one compilation per static setting for every example
     x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
     U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
     z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
-    goal, gamma = jnp.asarray([7.0, 7.0, 0.0]), robot.cbf_gamma if cbf else 1.0
-    one = fast(gamma, jaxmpc.Obstacles(codes, params, valid, kind), goal, x0, n, U, z, 0.0)
-    coded = fast(gamma, jaxmpc.Obstacles(codes, params, valid), goal, x0, n, U, z, 0.0)
-    for got, want in zip(one, coded, strict=True):
+    goal, gamma = jnp.asarray([7.0, 7.0, 0.0]), robot.cbf_gamma if cbf and not plain else 1.0
+    obs = jaxmpc.Obstacles(codes, params, valid, kind if one_kind else None, plain)
+    got_all = fast(gamma, obs, goal, x0, n, U, z, 0.0)
+    want_all = fast(gamma, jaxmpc.Obstacles(codes, params, valid), goal, x0, n, U, z, 0.0)
+    for got, want in zip(got_all, want_all, strict=True):
         scale = 1.0 + float(jnp.max(jnp.abs(want)))
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-13 * scale
 
 
-def test_runners_refuse_episodes_with_an_obstacle_of_another_kind_than_the_static_one(
+def test_runners_refuse_episodes_that_do_not_meet_the_static_kind_or_plain_constraints(
     train, evaluation, robot
 ):
-    # A program built for box obstacles only would take a circle for a box: the batched
-    # runner and the pool refuse such episodes, naming the slot, before they compile.
-    st_box = _loop_static(robot)._replace(obstacle_kind="box")
-    mixed = jax.tree.map(
-        jnp.asarray,
-        batched.stack([batched.episode_params(s, robot, None, False, CAP) for s in (train, evaluation)]),
+    # A program built for box obstacles only would take a circle for a box, one built for
+    # plain constraints a CBF episode for a plain one: the batched runner and the pool
+    # refuse such episodes, naming the slot or the episode, before they compile.
+    def episodes(cbf):
+        items = [
+            batched.episode_params(s, robot, None, c, CAP)
+            for s, c in zip((train, evaluation), cbf, strict=True)
+        ]
+        return jax.tree.map(jnp.asarray, batched.stack(items))
+
+    refused = (
+        ("obstacle_kind", "box", episodes((False, False)), r"slot \(1, 1\) is a circle.*box obstacles only"),
+        ("plain_only", True, episodes((False, True)), r"episode 1 has the CBF constraint \(gamma 0\.\d+"),
     )
-    for run in (batched.make_runner(robot, st_box), pool.make_pool_runner(robot, st_box, (2,))):
-        with pytest.raises(ValueError, match=r"slot \(1, 1\) is a circle.*box obstacles only"):
-            run(mixed)
+    for field, value, params, message in refused:
+        st_one = _loop_static(robot)._replace(**{field: value})
+        for run in (batched.make_runner(robot, st_one), pool.make_pool_runner(robot, st_one, (2,))):
+            with pytest.raises(ValueError, match=message):
+                run(params)
     with pytest.raises(ValueError, match="unknown static obstacle kind 'cone'"):
-        batched.make_runner(robot, _loop_static(robot)._replace(obstacle_kind="cone"))(mixed)
+        batched.make_runner(robot, _loop_static(robot)._replace(obstacle_kind="cone"))(
+            episodes((False, False))
+        )
 
 
 @settings(max_examples=40, deadline=None)

@@ -86,7 +86,10 @@ def training_setup(items: list[str], **solver) -> tuple:
     overrides = solver_options(items)
     robot = load_robot()
     train = load_scenario(CONFIG_DIR / "scenarios" / "paper_train.toml")
-    st = batched.static_for(robot, train.time_limit, "fixed", obstacle_kind=one_kind([train.obstacles]))
+    # the bench's episodes: one box, no CBF
+    st = batched.static_for(
+        robot, train.time_limit, "fixed", obstacle_kind=one_kind([train.obstacles]), plain_only=True
+    )
     return robot, train, st._replace(solver=st.solver._replace(**solver, **overrides))
 
 

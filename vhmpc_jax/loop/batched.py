@@ -111,6 +111,10 @@ class Static(NamedTuple):
     # in every slot. None: the kind each slot's code names (both distances, one selected).
     # The runners refuse episodes with a valid slot of another kind.
     obstacle_kind: str | None = None
+    # True where every episode's constraint is the plain one (γ = 1, no CBF): the solver
+    # then leaves out the CBF term's clearance at x_k (its value, gradient and Hessian,
+    # which γ = 1 multiplies by 0). The runners refuse episodes with γ ≠ 1.
+    plain_only: bool = False
 
 
 def weights(robot: RobotConfig, gamma) -> jaxmpc.Weights:
@@ -140,16 +144,33 @@ def _headings(p: EpisodeParams, x):
     return -(g[:, 0] * jnp.cos(x[2]) + g[:, 1] * jnp.sin(x[2]))
 
 
+def check_static(params: EpisodeParams, st: Static, what: str) -> None:
+    """Raise ValueError where the episodes ``params`` do not meet what ``st`` was built for:
+    a valid obstacle slot of another kind than :attr:`Static.obstacle_kind`, or a CBF
+    episode (γ ≠ 1) under :attr:`Static.plain_only`."""
+    check_kind(params.codes, params.valid, st.obstacle_kind, what)
+    if st.plain_only:
+        gamma = np.asarray(params.gamma).reshape(-1)
+        if np.any(gamma != 1.0):
+            at = int(np.flatnonzero(gamma != 1.0)[0])
+            raise ValueError(
+                f"{what}: episode {at} has the CBF constraint (gamma {float(gamma[at])}), but the program "
+                "was built for plain constraints only (Static.plain_only); build it with plain_only=False"
+            )
+
+
 def static_for(
     robot: RobotConfig,
     time_limit: float,
     mode: str,
     solver: jaxmpc.Options | None = None,
     obstacle_kind: str | None = None,
+    plain_only: bool = False,
 ) -> Static:
     """The static settings of episodes up to ``time_limit`` in plant ``mode``
-    (fixed|realtime); ``obstacle_kind`` as :attr:`Static.obstacle_kind` (for scenarios,
-    ``obstacles.one_kind(s.obstacles for s in scenarios)``)."""
+    (fixed|realtime); ``obstacle_kind`` and ``plain_only`` as :class:`Static`'s (for
+    scenarios, ``obstacles.one_kind(s.obstacles for s in scenarios)``; True for episodes
+    without CBF)."""
     solver = solver or jaxmpc.Options(n_max=robot.horizon_max)
     common = (
         robot.horizon_max,
@@ -160,7 +181,8 @@ def static_for(
         solver,
     )
     if mode == "fixed":
-        return Static(int(np.ceil(time_limit / robot.period - 1e-9)), *common, obstacle_kind=obstacle_kind)
+        steps = int(np.ceil(time_limit / robot.period - 1e-9))
+        return Static(steps, *common, obstacle_kind=obstacle_kind, plain_only=plain_only)
     from vhmpc_jax.loop.reference import timing_model  # (the reference imports CasADi)
 
     tm = timing_model()
@@ -174,6 +196,7 @@ def static_for(
         tau_b=tm.b,
         substeps=max(1, int(np.ceil(tau_max / robot.period - 1e-9))),
         obstacle_kind=obstacle_kind,
+        plain_only=plain_only,
     )
 
 
@@ -230,7 +253,7 @@ class Loop:
     def __init__(self, robot: RobotConfig, st: Static, p: EpisodeParams, policy=None, theta=None):
         self.robot, self.st, self.p, self.policy, self.theta = robot, st, p, policy, theta
         self.w = weights(robot, p.gamma)
-        self.obs = jaxmpc.Obstacles(p.codes, p.params, p.valid, st.obstacle_kind)
+        self.obs = jaxmpc.Obstacles(p.codes, p.params, p.valid, st.obstacle_kind, st.plain_only)
         self.sizes = obstacle_sizes(jnp, p.codes, p.params)
 
     def init(self) -> Carry:
@@ -530,7 +553,7 @@ def make_runner(robot: RobotConfig, st: Static):
     jitted, n_dev = sharded(robot, st)
 
     def run(params: EpisodeParams) -> Trace:
-        check_kind(params.codes, params.valid, st.obstacle_kind, "the batched loop's episodes")
+        check_static(params, st, "the batched loop's episodes")
         b = params.start.shape[0]
         params, pad = pad_batch(params, n_dev)
         if hosts.process_count() > 1:

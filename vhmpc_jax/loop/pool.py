@@ -48,10 +48,10 @@ from vhmpc_jax.loop.batched import (
     StepProblem,
     Trace,
     batch_sharding,
+    check_static,
     pad_batch,
     trace_of,
 )
-from vhmpc_jax.obstacles import check_kind
 from vhmpc_jax.solvers import jaxmpc
 
 DEVICE_AXIS = "devices"
@@ -740,7 +740,7 @@ def make_pool_runner(
     def arguments(params: EpisodeParams, count: int | None = None, key=None):
         """(the jitted program's arguments, the permutation that puts its results back in
         the episodes' order, count): the episodes padded, dealt and ordered."""
-        check_kind(params.codes, params.valid, st.obstacle_kind, "the pool's episodes")
+        check_static(params, st, "the pool's episodes")
         e = params.start.shape[0]
         count = e if count is None else count
         params, pad = pad_batch(params, n_dev)

@@ -95,7 +95,7 @@ class Weights(NamedTuple):
 
 
 @functools.partial(
-    jax.tree_util.register_dataclass, data_fields=["codes", "params", "valid"], meta_fields=["kind"]
+    jax.tree_util.register_dataclass, data_fields=["codes", "params", "valid"], meta_fields=["kind", "plain"]
 )
 @dataclasses.dataclass(frozen=True)
 class Obstacles:
@@ -105,12 +105,16 @@ class Obstacles:
     which computes both distances and selects one; ``"box"`` or ``"circle"`` evaluates
     every slot as that kind and ignores the codes, for obstacle sets of one kind
     (:func:`vhmpc_jax.obstacles.one_kind`; the runners check the codes against it).
+    ``plain`` is static too: True gives every slot the plain constraint c(x_{k+1}) ≥ 0
+    whatever ``Weights.gamma`` is (the CBF term's clearance at x_k left out), for
+    problems without CBF (γ = 1, where that term is 0).
     """
 
     codes: jax.Array  # (C,) int32
     params: jax.Array  # (C, 4)
     valid: jax.Array  # (C,) bool
     kind: str | None = None
+    plain: bool = False
 
     def slot_kind(self, code):
         """What the obstacle functions get as a slot's kind: the static kind, else its code."""
@@ -197,7 +201,8 @@ def stage_constraints(w: Weights, obs: Obstacles, x, x1):
     x_{k+1} = x1 = RK4(x_k, u_k) (the rollout's next state)."""
 
     def one(code, params):
-        return problem.obstacle_constraint(OPS, obs.slot_kind(code), params, x, x1, w.radius, w.gamma)
+        gamma = None if obs.plain else w.gamma
+        return problem.obstacle_constraint(OPS, obs.slot_kind(code), params, x, x1, w.radius, gamma)
 
     return jax.vmap(one)(obs.codes, obs.params)
 
@@ -315,8 +320,10 @@ def stage_model(
         x_{k+1} (C, 2), at y = (x_k, u_k) with x_{k+1} = RK4(y) from the rollout."""
         F = jax.jacfwd(dyn)(y)
         G1 = jax.jacfwd(clearances)(x1[:2])  # (C, 2) at x_{k+1}
-        G0 = jax.jacfwd(clearances)(y[:2])  # (C, 2) at x_k
-        Cy = G1 @ F[:2] - kprev * jnp.concatenate([G0, jnp.zeros((G0.shape[0], 3), dt)], axis=1)
+        Cy = G1 @ F[:2]
+        if not obs.plain:
+            G0 = jax.jacfwd(clearances)(y[:2])  # (C, 2) at x_k
+            Cy = Cy - kprev * jnp.concatenate([G0, jnp.zeros((G0.shape[0], 3), dt)], axis=1)
         return F, Cy, jax.grad(cost)(y), G1
 
     c = constraint_values(w, obs, X, U, n, temperature, relax)[0]  # (N, C)
@@ -353,10 +360,11 @@ def stage_model(
 
         g1 = zk @ G1  # ∂(z·clearance)/∂(px, py) at x_{k+1}
         D1 = jax.hessian(weighted)(x1[:2])
-        D0 = jax.hessian(weighted)(y[:2])
         wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
         H = jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
-        return H.at[:2, :2].add(kprev * D0)
+        if obs.plain:
+            return H
+        return H.at[:2, :2].add(kprev * jax.hessian(weighted)(y[:2]))
 
     H = jax.vmap(hessian)(Y, X[1:], mk, cm[:, None] * zm, p_next, Fy, G1)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)

@@ -119,10 +119,11 @@ class JaxEvaluator(Evaluator):
         self.cfg, self.batch, self._jnp, self._jax, self._batched = cfg, batch, jnp, jax, batched
         robot = cfg.robot
         self.capacity = max(1, max(len(s.obstacles) for s in cfg.scenarios))
-        # one distance per slot where every scenario's obstacles are of one kind
+        # one distance per slot where every scenario's obstacles are of one kind; the
+        # episodes are Algorithm 1's with the plain constraint (episode_params' cbf False)
         kind = one_kind(s.obstacles for s in cfg.scenarios)
         self.static = batched.static_for(
-            robot, max(s.time_limit for s in cfg.scenarios), "fixed", obstacle_kind=kind
+            robot, max(s.time_limit for s in cfg.scenarios), "fixed", obstacle_kind=kind, plain_only=True
         )
         self.base = [batched.episode_params(s, robot, None, False, self.capacity) for s in cfg.scenarios]
         self._pool = pool
