@@ -21,13 +21,16 @@ and the mean of ``new`` over ``base``. Variants (``--variant``):
 - ``correction``: ``base`` runs the inertia correction in one round of gathered lanes
   where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
   many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
+- ``curvature``: ``base`` takes RK4's curvature in a stage Hessian in all five of
+  y_k = (x_k, u_k), ``new`` in (θ, v, ω) alone
+  (``jaxmpc.POSITION_FREE_CURVATURE``).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 
-The first three change code (a context manager around ``base``'s tracing), the last two
+The first four change code (a context manager around ``base``'s tracing), the last two
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -79,6 +82,17 @@ def all_or_gathered(every, system, plain, need):
         return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
 
     return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+
+
+@contextlib.contextmanager
+def five_direction_curvature():
+    """Within: RK4's curvature in the stage Hessians in all five of y_k."""
+    jaxmpc.POSITION_FREE_CURVATURE = False
+    try:
+        with jaxmpc.fresh_traces():
+            yield
+    finally:
+        jaxmpc.POSITION_FREE_CURVATURE = True
 
 
 @contextlib.contextmanager
@@ -136,7 +150,12 @@ def compare(runs: list[dict]) -> dict:
     return summary
 
 
-VARIANTS = {"products": dot_products, "trig": libm_trig, "correction": two_corrections}
+VARIANTS = {
+    "products": dot_products,
+    "trig": libm_trig,
+    "correction": two_corrections,
+    "curvature": five_direction_curvature,
+}
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
     "plain": lambda st: st._replace(plain_only=False),
