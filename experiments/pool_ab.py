@@ -23,7 +23,7 @@ and the mean of ``new`` over ``base``. Variants (``--variant``):
   many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
 - ``curvature``: ``base`` takes RK4's curvature in a stage Hessian in all five of
   y_k = (x_k, u_k), ``new`` in (θ, v, ω) alone
-  (``jaxmpc.POSITION_FREE_CURVATURE``).
+  (:func:`vhmpc_jax.solvers.jaxmpc._rk4_curvature`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -84,15 +84,22 @@ def all_or_gathered(every, system, plain, need):
     return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
 
 
+def curvature_in_five(dyn, wv, y):
+    """:func:`vhmpc_jax.solvers.jaxmpc._rk4_curvature` as it was before 2026-12-20's fifth
+    session: the Hessian of wv · RK4 in all five of y_k."""
+    return jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y)
+
+
 @contextlib.contextmanager
 def five_direction_curvature():
-    """Within: RK4's curvature in the stage Hessians in all five of y_k."""
-    jaxmpc.POSITION_FREE_CURVATURE = False
+    """Within: RK4's curvature in the stage Hessians as :func:`curvature_in_five`."""
+    saved = jaxmpc._rk4_curvature
+    jaxmpc._rk4_curvature = curvature_in_five
     try:
         with jaxmpc.fresh_traces():
             yield
     finally:
-        jaxmpc.POSITION_FREE_CURVATURE = True
+        jaxmpc._rk4_curvature = saved
 
 
 @contextlib.contextmanager

@@ -77,9 +77,6 @@ _sin.defjvp(lambda primals, tangents: (_sin(primals[0]), _cos(primals[0]) * tang
 _cos.defjvp(lambda primals, tangents: (_cos(primals[0]), -_sin(primals[0]) * tangents[0]))
 # The same functions for the stage model's derivatives (every order of them materialized)
 DERIV_OPS = dataclasses.replace(OPS, sin=_sin, cos=_cos)
-# RK4's curvature in a stage Hessian taken in (θ, v, ω) alone (stage_model); False: in
-# all five of y_k, as before 2026-12-20's fifth session (experiments.pool_ab --variant curvature)
-POSITION_FREE_CURVATURE = True
 FEASIBLE_TOL = 1e-4  # m, the constraint violation a feasible solution may keep (IPOPT's default)
 BOX_TOL = 1e-9  # how far outside its box a feasible solution's control may lie
 
@@ -364,17 +361,7 @@ def stage_model(
         g1 = zk @ G1  # ∂(z·clearance)/∂(px, py) at x_{k+1}
         D1 = jax.hessian(weighted)(x1[:2])
         wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
-        if POSITION_FREE_CURVATURE:
-            # RK4 of the unicycle does not depend on the position (it enters x_{k+1} as
-            # + px, + py): its curvature lies in (θ, v, ω) alone, 3 directions, not 5
-            # (the test against the Hessian through the rollout checks this too)
-            def moved(t):
-                return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
-
-            Hd = jnp.zeros((5, 5), dt).at[2:, 2:].set(jax.hessian(moved)(y[2:]))
-        else:
-            Hd = jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y)
-        H = Hd + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
+        H = _rk4_curvature(dyn, wv, y) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
         if obs.plain:
             return H
         return H.at[:2, :2].add(kprev * jax.hessian(weighted)(y[:2]))
@@ -393,6 +380,19 @@ def stage_model(
         HN=tk[-1] * phi_xx,
         gl=gl,
     )
+
+
+def _rk4_curvature(dyn, wv, y):
+    """∇²(wv · dyn)(y) (5, 5) at y = (px, py, θ, v, ω), dyn the RK4 step: the unicycle's
+    step does not depend on the position (px, py enter x_{k+1} as themselves), so its
+    curvature lies in (θ, v, ω) alone, 3 directions instead of 5 (tests/test_jax.py's
+    stage-model test against the Hessian through the rollout checks it;
+    ``experiments.pool_ab --variant curvature`` times the five-direction Hessian)."""
+
+    def moved(t):
+        return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
+
+    return jnp.zeros((5, 5), y.dtype).at[2:, 2:].set(jax.hessian(moved)(y[2:]))
 
 
 class Derivatives(NamedTuple):
