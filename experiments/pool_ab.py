@@ -11,7 +11,8 @@ draws it) runs through two sharing pools compiled in the one process, ``base`` (
 as it was before the change) and ``new`` (as it is), in ``--order``; each run's wall
 time, episodes/s and work (interior-point iterations per episode, lane passes, passes
 per device) are printed and written to ``pool_ab.json`` under ``--out``, with the best
-and the mean of ``new`` over ``base``. Variants (``--variant``):
+and the mean of ``new`` over ``base``, and which fields of the two first calls' Traces
+are equal to the bit (``same_fields``; the largest difference of the others). Variants (``--variant``):
 
 - ``products``: ``base`` multiplies the small matrices of the loops over the stages (the
   Riccati recursions, the LQ forward pass, the stage model's adjoint) with ``@`` (one dot
@@ -139,6 +140,24 @@ def timed_run(runner, params, batch: int, name: str) -> dict:
     return run
 
 
+def same_trace(a, b) -> dict:
+    """Field by field, whether two Traces are equal to the bit (NaN equal to NaN), and the
+    largest absolute difference of the fields that are not (printed)."""
+    out = {"same_fields": [], "max_abs_diff": {}}
+    for name in a._fields:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        if np.array_equal(x, y, equal_nan=True):
+            out["same_fields"].append(name)
+        else:
+            out["max_abs_diff"][name] = float(np.nanmax(np.abs(x.astype(float) - y.astype(float))))
+    print(
+        f"base and new Traces: {len(out['same_fields'])} of {len(a._fields)} fields equal to the bit"
+        + (f"; differences {out['max_abs_diff']}" if out["max_abs_diff"] else ""),
+        flush=True,
+    )
+    return out
+
+
 def compare(runs: list[dict]) -> dict:
     """The best and the mean wall time of the ``new`` runs over the ``base`` runs (printed;
     empty where either is missing)."""
@@ -189,16 +208,17 @@ def main(argv: list[str] | None = None) -> int:
     robot, train, st = bench.training_setup([])
     params = bench.population_params(robot, train, bench.draw_population(args.batch, 0))
     lanes = pool.default_lanes(args.batch, 1)
-    runners, first = {}, {}
+    runners, first, traces = {}, {}, {}
     for name in ("base", "new"):
         # each runner traces (and compiles) at its first call, under its variant's code
         ctx, st_run = base_of(args.variant, st) if name == "base" else (contextlib.nullcontext(), st)
         with ctx:
             runners[name] = pool.make_pool_runner(robot, st_run, lanes, share=True)
             t0 = time.perf_counter()
-            jax.block_until_ready(runners[name](params, args.batch))
+            traces[name] = jax.block_until_ready(runners[name](params, args.batch))
             first[name] = time.perf_counter() - t0
         print(f"{name}: first call (compile and run) {first[name]:.1f} s", flush=True)
+    same = same_trace(traces["base"], traces["new"])
     runs = [timed_run(runners[name], params, args.batch, name) for name in order]
     summary = compare(runs)
     out = Path(args.out)
@@ -211,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
             "first_call_s": first,
             "runs": runs,
             **summary,
+            **same,
             "machine": describe(),
         },
         out / "pool_ab.json",
