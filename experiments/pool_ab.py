@@ -22,16 +22,20 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
 - ``correction``: ``base`` runs the inertia correction in one round of gathered lanes
   where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
   many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
-- ``curvature``: ``base`` takes RK4's curvature in a stage Hessian in all five of
-  y_k = (x_k, u_k), ``new`` in (θ, v, ω) alone
-  (:func:`vhmpc_jax.solvers.jaxmpc._rk4_curvature`).
+- ``curvature``: ``base`` takes RK4's Jacobian and its curvature in a stage Hessian in
+  all five of y_k = (x_k, u_k), as before 2026-12-20's fifth session; ``new`` is the
+  code as it is (since 2026-12-20's sixth session with the ``derivatives`` change too; the figures of
+  docs/jax.md's "RK4's curvature in three directions" compare it with 3b8c56d's code).
+- ``derivatives``: ``base`` takes RK4's Jacobian in five directions and the weighted
+  step's Hessian in (θ, v, ω) apart from it, ``new`` both from one forward-over-forward
+  pass in (θ, v, ω) (:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 
-The first four change code (a context manager around ``base``'s tracing), the last two
+The first five change code (a context manager around ``base``'s tracing), the last two
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -85,22 +89,43 @@ def all_or_gathered(every, system, plain, need):
     return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
 
 
-def curvature_in_five(dyn, wv, y):
+def separate_derivatives(dyn, y):
+    """:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives` as it was before 2026-12-20's sixth session: RK4's
+    Jacobian by ``jax.jacfwd`` in all five of y_k, and no second derivatives (the stage
+    Hessian then takes the weighted step's Hessian, :func:`jaxmpc._rk4_curvature`)."""
+    return jax.jacfwd(dyn)(y), None
+
+
+def curvature_in_five(dyn, y, D, wv):
     """:func:`vhmpc_jax.solvers.jaxmpc._rk4_curvature` as it was before 2026-12-20's fifth
     session: the Hessian of wv · RK4 in all five of y_k."""
     return jax.hessian(lambda v: jnp.dot(wv, dyn(v)))(y)
 
 
 @contextlib.contextmanager
-def five_direction_curvature():
-    """Within: RK4's curvature in the stage Hessians as :func:`curvature_in_five`."""
-    saved = jaxmpc._rk4_curvature
-    jaxmpc._rk4_curvature = curvature_in_five
+def patched(**functions):
+    """Within: jaxmpc's functions named by the keywords replaced, traced anew."""
+    saved = {name: getattr(jaxmpc, name) for name in functions}
+    for name, fn in functions.items():
+        setattr(jaxmpc, name, fn)
     try:
         with jaxmpc.fresh_traces():
             yield
     finally:
-        jaxmpc._rk4_curvature = saved
+        for name, fn in saved.items():
+            setattr(jaxmpc, name, fn)
+
+
+def five_direction_curvature():
+    """Within: RK4's Jacobian and curvature in the stage models as before 2026-12-20's fifth
+    session (:func:`separate_derivatives`, :func:`curvature_in_five`)."""
+    return patched(_rk4_derivatives=separate_derivatives, _rk4_curvature=curvature_in_five)
+
+
+def separate_rk4_derivatives():
+    """Within: RK4's Jacobian and curvature in the stage models as before 2026-12-20's sixth session: the
+    Jacobian in five directions, the Hessian of the weighted step apart from it."""
+    return patched(_rk4_derivatives=separate_derivatives)
 
 
 @contextlib.contextmanager
@@ -181,6 +206,7 @@ VARIANTS = {
     "trig": libm_trig,
     "correction": two_corrections,
     "curvature": five_direction_curvature,
+    "derivatives": separate_rk4_derivatives,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

@@ -318,16 +318,16 @@ def stage_model(
     def first(y, x1):
         """∂RK4/∂y (3, 5), ∂c/∂y (C, 5), ∂ℓ/∂y (5,) and the clearances' gradients at
         x_{k+1} (C, 2), at y = (x_k, u_k) with x_{k+1} = RK4(y) from the rollout."""
-        F = jax.jacfwd(dyn)(y)
+        F, D = _rk4_derivatives(dyn, y)
         G1 = jax.jacfwd(clearances)(x1[:2])  # (C, 2) at x_{k+1}
         Cy = G1 @ F[:2]
         if not obs.plain:
             G0 = jax.jacfwd(clearances)(y[:2])  # (C, 2) at x_k
             Cy = Cy - kprev * jnp.concatenate([G0, jnp.zeros((G0.shape[0], 3), dt)], axis=1)
-        return F, Cy, jax.grad(cost)(y), G1
+        return F, Cy, jax.grad(cost)(y), G1, D
 
     c = constraint_values(w, obs, X, U, n, temperature, relax)[0]  # (N, C)
-    Fy, Cy, Ly, G1 = jax.vmap(first)(Y, X[1:])  # (N,3,5), (N,C,5), (N,5), (N,C,2)
+    Fy, Cy, Ly, G1, D = jax.vmap(first)(Y, X[1:])  # (N,3,5), (N,C,5), (N,5), (N,C,2), RK4's curvature
     Cy = jnp.where(act[:, :, None], cm[:, None, None] * Cy, 0.0)
 
     def terminal(x):
@@ -347,7 +347,7 @@ def stage_model(
     _, p_next = jax.lax.scan(back, tk[-1] * phi_x[-1], (A, ly[:, :3]), reverse=True)
     gl = ly[:, 3:] + jnp.einsum("kxu,kx->ku", B, p_next)
 
-    def hessian(y, x1, m_k, zk, pk, F, G1):
+    def hessian(y, x1, m_k, zk, pk, F, G1, D):
         """∇² of m_k ℓ − z_k·c_k + p_{k+1}·RK4 at y_k by the chain rule: the clearances'
         2 × 2 Hessians at x_{k+1} (through RK4's Jacobian) and at x_k, and RK4's own
         curvature weighted by p_{k+1} − ∂(z·clearance)/∂x_{k+1}; tests/test_jax.py checks
@@ -361,12 +361,12 @@ def stage_model(
         g1 = zk @ G1  # ∂(z·clearance)/∂(px, py) at x_{k+1}
         D1 = jax.hessian(weighted)(x1[:2])
         wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
-        H = _rk4_curvature(dyn, wv, y) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
+        H = _rk4_curvature(dyn, y, D, wv) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
         if obs.plain:
             return H
         return H.at[:2, :2].add(kprev * jax.hessian(weighted)(y[:2]))
 
-    H = jax.vmap(hessian)(Y, X[1:], mk, cm[:, None] * zm, p_next, Fy, G1)  # (N, 5, 5)
+    H = jax.vmap(hessian)(Y, X[1:], mk, cm[:, None] * zm, p_next, Fy, G1, D)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
     return StageModel(
         f=objective(w, X, U, goal, n, temperature),
@@ -382,17 +382,41 @@ def stage_model(
     )
 
 
-def _rk4_curvature(dyn, wv, y):
-    """∇²(wv · dyn)(y) (5, 5) at y = (px, py, θ, v, ω), dyn the RK4 step: the unicycle's
-    step does not depend on the position (px, py enter x_{k+1} as themselves), so its
-    curvature lies in (θ, v, ω) alone, 3 directions instead of 5 (tests/test_jax.py's
-    stage-model test against the Hessian through the rollout checks it;
-    ``experiments.pool_ab --variant curvature`` times the five-direction Hessian)."""
+def _rk4_derivatives(dyn, y):
+    """RK4's Jacobian ∂x_{k+1}/∂y (3, 5) at y = (px, py, θ, v, ω), ``dyn`` the RK4 step,
+    and its second derivatives in (θ, v, ω) (3, 3, 3), in one forward-over-forward pass
+    of three directions (the Jacobian is the inner pass's value). The unicycle's step does
+    not depend on the position (px, py enter x_{k+1} as themselves): their columns of the
+    Jacobian are [I₂; 0] and every second derivative involving them is zero. Before
+    2026-12-20's sixth session the Jacobian was ``jax.jacfwd`` in all five directions and the curvature
+    ``jax.hessian`` of the weighted step (:func:`_rk4_curvature`'s ``None`` case);
+    tests/test_jax.py's stage-model test against the Hessian through the rollout checks
+    both, and ``experiments.pool_ab --variant derivatives`` times the change."""
 
     def moved(t):
-        return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
+        return dyn(jnp.concatenate([y[:2], t]))
 
-    return jnp.zeros((5, 5), y.dtype).at[2:, 2:].set(jax.hessian(moved)(y[2:]))
+    def jacobian(t):
+        J = jax.jacfwd(moved)(t)
+        return J, J
+
+    D, J = jax.jacfwd(jacobian, has_aux=True)(y[2:])  # D[i, j, k] = ∂²x_{k+1,i}/∂t_j∂t_k
+    return jnp.concatenate([jnp.eye(3, 2, dtype=y.dtype), J], axis=1), D
+
+
+def _rk4_curvature(dyn, y, D, wv):
+    """∇²(wv · dyn)(y) (5, 5), dyn the RK4 step, from its second derivatives ``D`` in
+    (θ, v, ω) (:func:`_rk4_derivatives`); ``D`` None: the Hessian of the weighted step in
+    those three directions, as before 2026-12-20's sixth session (``experiments.pool_ab``)."""
+    if D is None:
+
+        def weighted(t):
+            return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
+
+        block = jax.hessian(weighted)(y[2:])
+    else:
+        block = sum(wv[i] * D[i] for i in range(D.shape[0]))
+    return jnp.zeros((5, 5), y.dtype).at[2:, 2:].set(block)
 
 
 class Derivatives(NamedTuple):
