@@ -29,13 +29,17 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
 - ``derivatives``: ``base`` takes RK4's Jacobian in five directions and the weighted
   step's Hessian in (θ, v, ω) apart from it, ``new`` both from one forward-over-forward
   pass in (θ, v, ω) (:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`).
+- ``trials``: ``base`` takes the line search's trial point of least merit and evaluates
+  all of them in every lane; ``new`` takes the first that decreases the merit and
+  evaluates the others only in the lanes where it does not
+  (:func:`vhmpc_jax.loop.pool.other_trials`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 
-The first five change code (a context manager around ``base``'s tracing), the last two
+The first six change code (a context manager around ``base``'s tracing), the last two
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -79,14 +83,18 @@ def all_or_gathered(every, system, plain, need):
     L = need.shape[0]
     W = pool.correction_width(L)
     if W >= L:
-        return every(*system)
+        return jax.lax.cond(jnp.any(need), lambda: every(*system), lambda: plain)
 
     def gathered():
         at = jnp.nonzero(need, size=W, fill_value=L)[0]
         Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
         return plain[0].at[at].set(Kw, mode="drop"), plain[1].at[at].set(kw, mode="drop")
 
-    return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+    def either():
+        return jax.lax.cond(jnp.sum(need) <= W, gathered, lambda: every(*system))
+
+    # the pool then skipped the correction in the passes where no lane needed it
+    return jax.lax.cond(jnp.any(need), either, lambda: plain)
 
 
 def separate_derivatives(dyn, y):
@@ -126,6 +134,20 @@ def separate_rk4_derivatives():
     """Within: RK4's Jacobian and curvature in the stage models as before 2026-12-20's sixth session: the
     Jacobian in five directions, the Hessian of the weighted step apart from it."""
     return patched(_rk4_derivatives=separate_derivatives)
+
+
+@contextlib.contextmanager
+def every_trial_point():
+    """Within: the line search as before 2026-12-20's sixth session: the trial point of
+    least merit (:func:`jaxmpc.first_accepted` never true), every trial point evaluated in
+    every lane (:func:`vhmpc_jax.loop.pool.other_trials` without the gathering)."""
+    saved = jaxmpc.first_accepted, pool.other_trials
+    jaxmpc.first_accepted = lambda ms, m0: jnp.zeros(jnp.shape(m0), bool)
+    pool.other_trials = lambda fn, args, fill, need: fn(*args)
+    try:
+        yield
+    finally:
+        jaxmpc.first_accepted, pool.other_trials = saved
 
 
 @contextlib.contextmanager
@@ -207,6 +229,7 @@ VARIANTS = {
     "correction": two_corrections,
     "curvature": five_direction_curvature,
     "derivatives": separate_rk4_derivatives,
+    "trials": every_trial_point,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

@@ -1,7 +1,7 @@
 """Where one pass of the pool of lanes spends its time (docs/jax.md).
 
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
-                                       [--inertia] [--compare-trig]
+                                       [--inertia] [--trials] [--compare-trig]
                                        [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
@@ -17,7 +17,9 @@ inside fused stage Hessians). With ``--parts``, the interior-point iteration alo
 timed too (the rest of a pass is the ends of control steps). With ``--inertia``, the
 passes are replayed and each counts its busy lanes whose Newton system is indefinite (the
 ones that need the inertia correction, which :func:`vhmpc_jax.loop.pool._advance_lanes`
-gathers into ``pool.correction_width`` lanes).
+gathers into ``pool.correction_width`` lanes). With ``--trials``, likewise the busy lanes
+whose line search's first trial point does not decrease the merit (the ones in which the
+pool evaluates the other trial points, :func:`vhmpc_jax.loop.pool.other_trials`).
 With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
@@ -179,6 +181,28 @@ def inertia_counts(robot, st, p, lanes0, passes: int):
     return out
 
 
+def first_trial_counts(robot, st, p, lanes0, passes: int):
+    """Per pass from ``lanes0``: the number of busy lanes, not yet converged, whose line
+    search's first trial point does not decrease the merit (the ones in which the pool
+    evaluates the others, :func:`vhmpc_jax.loop.pool.other_trials`)."""
+
+    def rejected(p, ln):
+        pb = pool._problem(pool.Loop(robot, st, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        step = pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu)
+        tr = jaxmpc._trial(pb, ln.it, lin, step)
+        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st.solver.alphas[0])[2]
+        return ln.busy & ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
+
+    needs = jax.jit(jax.vmap(rejected, axis_name=batched.BATCH_AXIS))
+    step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])
+    lanes, out = lanes0, []
+    for _ in range(passes):
+        out.append(int(jnp.sum(needs(p, lanes))))
+        lanes = step(p, lanes)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m experiments.profile_pool", description=__doc__.splitlines()[0]
@@ -193,6 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--inertia", action="store_true", help="also count each pass's lanes with an indefinite system"
+    )
+    ap.add_argument(
+        "--trials",
+        action="store_true",
+        help="also count each pass's lanes whose first line-search trial point is rejected",
     )
     ap.add_argument(
         "--compare-trig",
@@ -243,6 +272,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"passes with any {len(some) / len(counts):.0%}, of them with at most {width} "
                 f"(the correction's width) {sum(c <= width for c in some) / max(len(some), 1):.0%}; "
                 f"passes by count {collections.Counter(counts).most_common()}",
+                flush=True,
+            )
+        if args.trials:
+            counts = first_trial_counts(robot, st, p, lanes0, args.passes)
+            busy = sum(counts)
+            print(
+                f"  first trial point rejected: {busy} of {L * len(counts)} lane-iterations "
+                f"({busy / (L * len(counts)):.2%}); passes with any {sum(c > 0 for c in counts)} of "
+                f"{len(counts)}, at most {max(counts)} lanes in one",
                 flush=True,
             )
         if args.breakdown:

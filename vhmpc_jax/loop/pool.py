@@ -150,41 +150,87 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     need = lane.busy & ~sys.definite
     plain = (sys.K, sys.k)  # where no lane needs it: the test's gains, unused
     every = jax.vmap(lambda *a: jaxmpc.corrected_gains(opt, *a))
-    Kc, kc = jax.lax.cond(jnp.any(need), lambda: corrected(every, system, plain, need), lambda: plain)
+    Kc, kc = corrected(every, system, plain, need)
 
-    def finish(p, ln, lin, sys, Kc, kc):
+    def first(p, ln, lin, sys, Kc, kc):
         pb = _problem(Loop(robot, st, p), ln.c, ln.q)
         step = pb.riccati_finish(lin.model, lin.gu, ln.it.s, sys, Kc, kc)
-        it = jaxmpc._stepped(pb, ln.it, lin, step)[0]
+        tr = jaxmpc._trial(pb, ln.it, lin, step)
+        return tr, jaxmpc._candidate(pb, ln.it, lin.mu, tr, opt.alphas[0])
+
+    tr, trial = jax.vmap(first)(p, lane, lin, sys, Kc, kc)
+    if len(opt.alphas) > 1:
+        # the other trial points only where the first does not decrease the merit (about
+        # 4 in 10,000 of the lanes' iterations along the bench's closed loops): where it
+        # does, jaxmpc._chosen takes it and reads no other (docs/jax.md)
+        need = lane.busy & ~lin.done & ~jaxmpc.first_accepted(trial[2][None], tr.m0)
+        rest = jnp.asarray(opt.alphas[1:], lane.it.u.dtype)
+
+        def others(p, ln, mu, tr):
+            pb = _problem(Loop(robot, st, p), ln.c, ln.q)
+            return jax.vmap(lambda a: jaxmpc._candidate(pb, ln.it, mu, tr, a))(rest)
+
+        K = rest.shape[0]
+        fill = (
+            jnp.repeat(trial[0][:, None], K, axis=1),
+            jnp.repeat(trial[1][:, None], K, axis=1),
+            jnp.full((need.shape[0], K), jnp.inf, trial[2].dtype),
+        )
+        more = other_trials(jax.vmap(others), (p, lane, lin.mu, tr), fill, need)
+        trial = tuple(jnp.concatenate([a[:, None], b], axis=1) for a, b in zip(trial, more, strict=True))
+    else:
+        trial = tuple(a[:, None] for a in trial)
+
+    def finish(p, ln, lin, tr, us, ss, ms):
+        pb = _problem(Loop(robot, st, p), ln.c, ln.q)
+        it = jaxmpc._chosen(pb, ln.it, lin, tr, us, ss, ms)[0]
         count = ln.count + 1
         return ln._replace(it=it, count=count), it.done | (count >= opt.iters)
 
-    return jax.vmap(finish)(p, lane, lin, sys, Kc, kc)
+    return jax.vmap(finish)(p, lane, lin, tr, *trial)
+
+
+def in_rounds(fn, args, fill, need):
+    """``fn(*args)`` (``fn`` vmapped over the leading lane axis of ``args`` and of its
+    outputs) where ``need``, ``fill`` elsewhere. The lanes in need are gathered into
+    :func:`correction_width` lanes at a time, in as many rounds as it takes (none where no
+    lane needs it); where that width is every lane, ``fn`` runs in all of them, in the
+    passes where one needs it."""
+    L = need.shape[0]
+    W = correction_width(L)
+    if W >= L:
+
+        def everywhere():
+            got = fn(*args)
+            return jax.tree.map(lambda g, f: jnp.where(_b(need, g), g, f), got, fill)
+
+        return jax.lax.cond(jnp.any(need), everywhere, lambda: fill)
+
+    def round_(carry):
+        out, left = carry
+        at = jnp.nonzero(left, size=W, fill_value=L)[0]
+        got = fn(*jax.tree.map(lambda a: a[jnp.minimum(at, L - 1)], args))
+        out = jax.tree.map(lambda o, g: o.at[at].set(g, mode="drop"), out, got)
+        return out, left.at[at].set(False, mode="drop")
+
+    return jax.lax.while_loop(lambda c: jnp.any(c[1]), round_, (fill, need))[0]
+
+
+def other_trials(fn, args, fill, need):
+    """The line search's trial points after the first, ``fn(*args)``, in the lanes whose
+    first does not decrease the merit (``need``; :func:`in_rounds`)."""
+    return in_rounds(fn, args, fill, need)
 
 
 def corrected(every, system, plain, need):
     """The gains (K, k) of every lane: ``every(*system)`` (the inertia correction, vmapped
-    over lanes) where ``need``, ``plain`` elsewhere. The lanes that need it are gathered
-    into :func:`correction_width` lanes at a time, in as many rounds as it takes: most
-    passes need one round (along the bench's closed loops about 4 % of the lanes'
-    iterations need the correction). One width of the correction is compiled; before
-    2026-12-20 a pass with more lanes in need than the width ran it in all lanes
-    instead, a second copy of the correction's some 18 recursions in the program
-    (docs/jax.md, "One copy of the inertia correction")."""
-    L = need.shape[0]
-    W = correction_width(L)
-    if W >= L:
-        return every(*system)
-
-    def round_(carry):
-        K, k, left = carry
-        at = jnp.nonzero(left, size=W, fill_value=L)[0]
-        Kw, kw = every(*(a[jnp.minimum(at, L - 1)] for a in system))
-        done = left.at[at].set(False, mode="drop")
-        return K.at[at].set(Kw, mode="drop"), k.at[at].set(kw, mode="drop"), done
-
-    K, k, _ = jax.lax.while_loop(lambda c: jnp.any(c[2]), round_, (*plain, need))
-    return K, k
+    over lanes) where ``need``, ``plain`` elsewhere (:func:`in_rounds`): most passes need
+    one round or none (along the bench's closed loops about 4 % of the lanes' iterations
+    need the correction). One width of the correction is compiled; before 2026-12-20 a
+    pass with more lanes in need than the width ran it in all lanes instead, a second copy
+    of the correction's some 18 recursions in the program (docs/jax.md, "One copy of the
+    inertia correction")."""
+    return in_rounds(every, system, plain, need)
 
 
 def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved):

@@ -1001,44 +1001,82 @@ def _iteration(pb: _Problem, st: _State):
     return _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))
 
 
-def _stepped(pb: _Problem, st: _State, lin: Linearized, step):
-    """The rest of an iteration from its start ``lin`` and the Newton step
-    ``step`` = (Δu, Δs, ∇f·Δu) (:meth:`_Problem.step`): the merit weight, the fraction to
-    the boundary, the line search and μ: (the next iterate, (step length taken, accepted))."""
+class Trial(NamedTuple):
+    """What an iteration's trial points need once its Newton step is known (:func:`_trial`)."""
+
+    du: jax.Array  # the Newton step in the controls
+    ds: jax.Array  # and in the slacks
+    dz: jax.Array  # and in the duals
+    a_s: jax.Array  # the fraction to the boundary of the slacks
+    a_z: jax.Array  # and of the duals
+    nu: jax.Array  # the merit weight of this iteration
+    m0: jax.Array  # the merit at the iterate
+
+
+def _trial(pb: _Problem, st: _State, lin: Linearized, step) -> Trial:
+    """From an iteration's start ``lin`` and its Newton step ``step`` = (Δu, Δs, ∇f·Δu)
+    (:meth:`_Problem.step`): the merit weight, the duals' step, the fraction to the
+    boundary and the merit at the iterate."""
     opt = pb.opt
     u, s, z, _, nu, _ = st
-    f0, gu, mu, done = lin.f0, lin.gu, lin.mu, lin.done
+    mu = lin.mu
     du, ds, slope = step
-    nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, gu, slope, ds)))
+    nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, lin.gu, slope, ds)))
     sig = z / s
     dz = mu / s - z - sig * ds
     # fraction to the boundary for s and z
     # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
     a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
     a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
-    a_s = jnp.clip(a_s, 0.0, 1.0)
-    a_z = jnp.clip(a_z, 0.0, 1.0)
+    m0 = pb.merit(lin.f0, lin.gu, s, mu, nu)
+    return Trial(du, ds, dz, jnp.clip(a_s, 0.0, 1.0), jnp.clip(a_z, 0.0, 1.0), nu, m0)
 
-    def cand(alpha):
-        a = alpha * a_s
-        un = u + a * du
-        # slack reset: a row satisfied beyond its linearisation (a convex distance's
-        # linearisation underestimates it) takes its slack up to its value, which lowers
-        # both the barrier and the residual; without it the curvature of a constraint far
-        # from active makes the ℓ1 residual reject the steps that decrease the cost
-        fn, gn = pb.f_and_g(un)
-        sn = jnp.maximum(s + a * ds, gn) if opt.slack_reset else s + a * ds
-        return un, sn, pb.merit(fn, gn, sn, mu, nu)
 
-    us, ss, ms = jax.vmap(cand)(jnp.asarray(opt.alphas, u.dtype))
-    ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
-    b = jnp.argmin(ms)
-    m0 = pb.merit(f0, gu, s, mu, nu)
-    keep = ms[b] < m0
+def _candidate(pb: _Problem, st: _State, mu, tr: Trial, alpha):
+    """The trial point at ``alpha`` times the fraction to the boundary (barrier parameter
+    ``mu``): (u, s, merit), the merit +inf where it is not finite."""
+    a = alpha * tr.a_s
+    un = st.u + a * tr.du
+    # slack reset: a row satisfied beyond its linearisation (a convex distance's
+    # linearisation underestimates it) takes its slack up to its value, which lowers
+    # both the barrier and the residual; without it the curvature of a constraint far
+    # from active makes the ℓ1 residual reject the steps that decrease the cost
+    fn, gn = pb.f_and_g(un)
+    sn = jnp.maximum(st.s + a * tr.ds, gn) if pb.opt.slack_reset else st.s + a * tr.ds
+    m = pb.merit(fn, gn, sn, mu, tr.nu)
+    return un, sn, jnp.where(jnp.isfinite(m), m, jnp.inf)
+
+
+def _stepped(pb: _Problem, st: _State, lin: Linearized, step):
+    """The rest of an iteration from its start ``lin`` and the Newton step
+    ``step`` = (Δu, Δs, ∇f·Δu) (:meth:`_Problem.step`): the merit weight, the fraction to
+    the boundary, the line search and μ: (the next iterate, (step length taken, accepted))."""
+    tr = _trial(pb, st, lin, step)
+    alphas = jnp.asarray(pb.opt.alphas, st.u.dtype)
+    return _chosen(pb, st, lin, tr, *jax.vmap(lambda a: _candidate(pb, st, lin.mu, tr, a))(alphas))
+
+
+def first_accepted(ms, m0):
+    """Whether the line search's first trial point (the whole step, cut by the fraction to
+    the boundary) decreases the merit: then it is the step taken (:func:`_chosen`)."""
+    return ms[0] < m0
+
+
+def _chosen(pb: _Problem, st: _State, lin: Linearized, tr: Trial, us, ss, ms):
+    """The next iterate from the trial points (u, s, merit) at every ``Options.alphas``
+    (``us``, ``ss``, ``ms``: a leading axis over them): the first where it decreases the
+    merit, as IPOPT's backtracking takes the first acceptable step; otherwise the one of
+    least merit, kept where that decreases the merit. Where the first decreases it the
+    others are not read (:mod:`vhmpc_jax.loop.pool` evaluates them only where it does
+    not). Then μ: (the next iterate, (step length taken, accepted))."""
+    opt = pb.opt
+    u, s, z, mu, done = st.u, st.s, st.z, lin.mu, lin.done
+    b = jnp.where(first_accepted(ms, tr.m0), 0, jnp.argmin(ms))
+    keep = ms[b] < tr.m0
     alpha = jnp.asarray(opt.alphas, u.dtype)[b]
     u = jnp.where(keep, us[b], u)
     s = jnp.where(keep, ss[b], s)
-    z = jnp.where(keep, z + alpha * a_z * dz, z)
+    z = jnp.where(keep, z + alpha * tr.a_z * tr.dz, z)
     if opt.mu_strategy == "fixed":
         mu = jnp.maximum(mu * opt.mu_factor, opt.mu_min)
         stalled = jnp.asarray(False)
@@ -1048,10 +1086,10 @@ def _stepped(pb: _Problem, st: _State, lin: Linearized, step):
         # here, as it would after any number of further iterations (E_0 stays a little
         # above tol where rounding limits the merit's decrease).
         stalled = ~keep & (mu <= opt.mu_min)
-    new = _State(u, s, z, mu, nu, done | stalled)
+    new = _State(u, s, z, mu, tr.nu, done | stalled)
     # a converged iterate stays as it is (only its flag is set)
     new = jax.tree.map(lambda a, b: jnp.where(done, a, b), st._replace(done=done), new)
-    return new, (alpha * a_s, keep & ~done)
+    return new, (alpha * tr.a_s, keep & ~done)
 
 
 def _iterate(pb: _Problem, U0, z0, warm, zb0=None):
