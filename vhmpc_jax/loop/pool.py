@@ -142,7 +142,8 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     that many where more need it, :func:`corrected`). Along the bench's closed loops
     about 4 % of the lanes' iterations need it, so 16 lanes without the gathering ran
     it in some 40 % of the passes, at about the cost of the rest of the iteration each
-    time (docs/jax.md)."""
+    time (docs/jax.md). Likewise the line search's trial points after the first run only
+    in the lanes whose first does not decrease the merit (:func:`other_trials`)."""
     opt = st.solver
     lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     sm = lin.model
@@ -161,8 +162,9 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     tr, trial = jax.vmap(first)(p, lane, lin, sys, Kc, kc)
     if len(opt.alphas) > 1:
         # the other trial points only where the first does not decrease the merit (about
-        # 4 in 10,000 of the lanes' iterations along the bench's closed loops): where it
-        # does, jaxmpc._chosen takes it and reads no other (docs/jax.md)
+        # 4 in 10,000 of the lanes' iterations along the bench's closed loops:
+        # experiments.profile_pool --trials): where it does, jaxmpc._chosen takes it and
+        # reads no other (docs/jax.md, "The whole step first")
         need = lane.busy & ~lin.done & ~jaxmpc.first_accepted(trial[2][None], tr.m0)
         rest = jnp.asarray(opt.alphas[1:], lane.it.u.dtype)
 
