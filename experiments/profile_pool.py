@@ -172,11 +172,17 @@ def inertia_counts(robot, st, p, lanes0, passes: int):
     def indefinite(p, ln):
         return ln.busy & ~pool._lane_system(robot, st, p, ln)[1].definite
 
-    needs = jax.jit(jax.vmap(indefinite))
+    return replayed_counts(robot, st, jax.vmap(indefinite), p, lanes0, passes)
+
+
+def replayed_counts(robot, st, flags, p, lanes0, passes: int):
+    """Per pass from ``lanes0``: how many lanes ``flags(p, lanes)`` (L,) marks, the pool's
+    passes run in between."""
+    marked = jax.jit(flags)
     step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])
     lanes, out = lanes0, []
     for _ in range(passes):
-        out.append(int(jnp.sum(needs(p, lanes))))
+        out.append(int(jnp.sum(marked(p, lanes))))
         lanes = step(p, lanes)
     return out
 
@@ -194,13 +200,7 @@ def first_trial_counts(robot, st, p, lanes0, passes: int):
         m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st.solver.alphas[0])[2]
         return ln.busy & ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
 
-    needs = jax.jit(jax.vmap(rejected, axis_name=batched.BATCH_AXIS))
-    step = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane)[0])
-    lanes, out = lanes0, []
-    for _ in range(passes):
-        out.append(int(jnp.sum(needs(p, lanes))))
-        lanes = step(p, lanes)
-    return out
+    return replayed_counts(robot, st, jax.vmap(rejected, axis_name=batched.BATCH_AXIS), p, lanes0, passes)
 
 
 def main(argv: list[str] | None = None) -> int:
