@@ -808,6 +808,96 @@ def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, t
     assert seen == {0, 1, 2}, seen
 
 
+@functools.cache
+def _chosen_fn():
+    """jaxmpc._chosen on one 1-stage iterate (2 controls, 4 rows), five trial points."""
+
+    class Pb:
+        opt = jaxmpc.Options()
+
+    def chosen(ms, m0):
+        K = ms.shape[0]
+        st_ = jaxmpc._State(jnp.full(2, -1.0), jnp.ones(4), jnp.ones(4), jnp.asarray(1e-2), jnp.asarray(1.0))
+        lin = jaxmpc.Linearized(
+            jnp.asarray(0.0), jnp.ones(4), jnp.zeros(2), None, jnp.asarray(1e-2), jnp.asarray(False)
+        )
+        tr = jaxmpc.Trial(
+            jnp.ones(2), jnp.zeros(4), jnp.zeros(4), jnp.asarray(1.0), jnp.asarray(1.0), jnp.asarray(1.0), m0
+        )
+        us = jnp.arange(K, dtype=float)[:, None] * jnp.ones(2)  # trial point i: u = (i, i)
+        new, (_, accepted) = jaxmpc._chosen(Pb, st_, lin, tr, us, jnp.ones((K, 4)), ms)
+        return new.u[0], accepted
+
+    return jax.jit(chosen)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    ms=st.lists(st.one_of(st.floats(-10, 10), st.just(float("inf"))), min_size=5, max_size=5),
+    m0=st.floats(-10, 10),
+)
+def test_line_search_takes_the_whole_step_where_it_decreases_the_merit_else_the_best(ms, m0):
+    # jaxmpc._chosen: the first trial point (the whole step) where its merit is below the
+    # iterate's, as IPOPT's backtracking takes the first acceptable step; otherwise the
+    # trial point of least merit where that is below it; otherwise the iterate (u = −1).
+    u, accepted = _chosen_fn()(jnp.asarray(ms), jnp.asarray(m0))
+    if ms[0] < m0:
+        want = 0.0
+    elif min(ms) < m0:
+        want = float(np.argmin(ms))
+    else:
+        want = -1.0
+    assert float(u) == want and bool(accepted) == (want >= 0), (ms, m0, float(u))
+
+
+def test_gathered_trial_points_give_every_lane_its_own_iteration(robot, train):
+    # pool._advance_lanes evaluates the line search's first trial point in every lane and
+    # the others only in the busy lanes where the first does not decrease the merit,
+    # gathered into correction_width(L) lanes (rounds of them where more need it); each
+    # lane's iteration must be the one the vmapped per-lane iteration (jaxmpc._stepped:
+    # every trial point) gives it, in passes where no lane, one lane and more lanes than
+    # the width need them. Along the bench's loops the first is rejected in about 4 of
+    # 10,000 lane-iterations, so the first trial point here is twice the whole step, which
+    # the merit often rejects (the search then falls back on the others, as in any lane
+    # whose first is rejected). Tolerance 1e-9, as for the inertia correction above.
+    from vhmpc_jax import bench
+
+    L = 8
+    width = pool.correction_width(L)
+    st_ = _loop_static(robot)
+    solver = st_.solver._replace(batch_axis=batched.BATCH_AXIS, alphas=(2.0, 1.0, 0.5, 0.1, 0.02))
+    st_ = st_._replace(solver=solver)
+    params = bench.population_params(robot, train, bench.draw_population(L, seed=5))
+    lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
+
+    def rejected(p, ln):
+        pb = pool._problem(pool.Loop(robot, st_, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        tr = jaxmpc._trial(pb, ln.it, lin, pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu))
+        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st_.solver.alphas[0])[2]
+        return ln.busy & ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
+
+    needs = jax.jit(jax.vmap(rejected, axis_name=batched.BATCH_AXIS))
+    passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])
+    gathered = jax.jit(lambda p, ln: pool._advance_lanes(robot, st_, p, ln))
+    alone = jax.jit(jax.vmap(lambda p, ln: pool._advance(robot, st_, p, ln), axis_name=batched.BATCH_AXIS))
+    seen = set()
+    for _ in range(300):
+        count = int(np.sum(np.asarray(needs(params, lanes))))
+        kind = 0 if count == 0 else 1 if count <= width else 2
+        if kind not in seen:
+            seen.add(kind)
+            (got, got_end), (ref, ref_end) = gathered(params, lanes), alone(params, lanes)
+            assert np.array_equal(np.asarray(got_end), np.asarray(ref_end)), count
+            for a, b in zip(jax.tree.leaves(got.it), jax.tree.leaves(ref.it), strict=True):
+                a, b = np.asarray(a, float), np.asarray(b, float)
+                assert np.allclose(a, b, rtol=1e-9, atol=1e-9), (count, np.abs(a - b).max())
+        if seen == {0, 1, 2}:
+            break
+        lanes = passes(params, lanes)
+    assert seen == {0, 1, 2}, seen
+
+
 def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runner, train, evaluation, robot):
     # Six Algorithm 1 episodes: five of the training scenario (one class) and one of the
     # evaluation scenario (a class of its own). The training rules are chosen to share:
