@@ -832,9 +832,15 @@ def _chosen_fn():
 
 
 @settings(max_examples=100, deadline=None)
+@example(
+    ms=[float("inf"), 0.0, 0.0, float("inf"), 0.0], m0=1e-300
+)  # the first rejected: the least of the others
 @given(
-    ms=st.lists(st.one_of(st.floats(-10, 10), st.just(float("inf"))), min_size=5, max_size=5),
-    m0=st.floats(-10, 10),
+    # no subnormals: XLA's CPU code flushes them to zero (a merit of 2e-311 compares as 0)
+    ms=st.lists(
+        st.one_of(st.floats(-10, 10, allow_subnormal=False), st.just(float("inf"))), min_size=5, max_size=5
+    ),
+    m0=st.floats(-10, 10, allow_subnormal=False),
 )
 def test_line_search_takes_the_whole_step_where_it_decreases_the_merit_else_the_best(ms, m0):
     # jaxmpc._chosen: the first trial point (the whole step) where its merit is below the
