@@ -767,45 +767,58 @@ def test_runner_uses_the_devices_of_several_processes(kind, runner, train, evalu
     _assert_multi_process_run(_run_processes(kind, tmp_path), ref)
 
 
-def test_gathered_inertia_correction_gives_every_lane_its_own_iteration(robot, train):
-    # pool._advance_lanes runs the inertia correction only in the busy lanes whose system
-    # is indefinite, gathered into correction_width(L) lanes (rounds of them where more need it):
-    # each lane's iteration must be the one the vmapped per-lane iteration gives it, in
-    # passes where no lane, a few lanes and more lanes than the width need it (all three
-    # must occur below). Tolerance 1e-9: the same arithmetic over batches of other sizes,
+def test_gathered_inertia_correction_and_trial_points_give_every_lane_its_own_iteration(robot, train):
+    # pool._advance_lanes runs two parts of an iteration only in the busy lanes that need
+    # them, gathered into correction_width(L) lanes (rounds of them where more need it):
+    # the inertia correction where the Newton system is indefinite, and the line search's
+    # trial points after the first where the first does not decrease the merit. Each
+    # lane's iteration must be the one the vmapped per-lane iteration gives it (which
+    # corrects in every lane that needs it and evaluates every trial point), in passes
+    # where no lane, a few lanes and more lanes than the width need each (all six must
+    # occur below). Along the bench's loops the first trial point is rejected in about 4
+    # of 10,000 lane-iterations, so the first here is twice the whole step, which the
+    # merit often rejects (the search then falls back on the others, as in any lane whose
+    # first is rejected). Tolerance 1e-9: the same arithmetic over batches of other sizes,
     # which XLA may round differently in the last digits; a lane given another lane's
-    # correction, or none, differs by orders more.
+    # correction or trial points, or none, differs by orders more.
     from vhmpc_jax import bench
 
     L = 8
     width = pool.correction_width(L)
     st_ = _loop_static(robot)
-    st_ = st_._replace(solver=st_.solver._replace(batch_axis=batched.BATCH_AXIS))
+    solver = st_.solver._replace(batch_axis=batched.BATCH_AXIS, alphas=(2.0, 1.0, 0.5, 0.1, 0.02))
+    st_ = st_._replace(solver=solver)
     params = bench.population_params(robot, train, bench.draw_population(L, seed=3))
     lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
 
-    def indefinite(p, ln):
-        return ~pool._lane_system(robot, st_, p, ln)[1].definite
+    def needs_of(p, ln):
+        pb = pool._problem(pool.Loop(robot, st_, p), ln.c, ln.q)
+        lin = jaxmpc._linearized(pb, ln.it)
+        indefinite = ~pool._lane_system(robot, st_, p, ln)[1].definite
+        tr = jaxmpc._trial(pb, ln.it, lin, pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu))
+        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st_.solver.alphas[0])[2]
+        rejected = ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
+        return ln.busy & indefinite, ln.busy & rejected
 
-    needs = jax.jit(jax.vmap(indefinite))
+    needs = jax.jit(jax.vmap(needs_of, axis_name=batched.BATCH_AXIS))
     passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])
     gathered = jax.jit(lambda p, ln: pool._advance_lanes(robot, st_, p, ln))
     alone = jax.jit(jax.vmap(lambda p, ln: pool._advance(robot, st_, p, ln), axis_name=batched.BATCH_AXIS))
     seen = set()
     for _ in range(300):
-        count = int(np.sum(np.asarray(needs(params, lanes) & lanes.busy)))
-        kind = 0 if count == 0 else 1 if count <= width else 2
-        if kind not in seen:
-            seen.add(kind)
+        counts = [int(np.sum(np.asarray(n))) for n in needs(params, lanes)]
+        kinds = {(part, 0 if c == 0 else 1 if c <= width else 2) for part, c in enumerate(counts)}
+        if not kinds <= seen:
+            seen |= kinds
             (got, got_end), (ref, ref_end) = gathered(params, lanes), alone(params, lanes)
-            assert np.array_equal(np.asarray(got_end), np.asarray(ref_end)), count
+            assert np.array_equal(np.asarray(got_end), np.asarray(ref_end)), counts
             for a, b in zip(jax.tree.leaves(got.it), jax.tree.leaves(ref.it), strict=True):
                 a, b = np.asarray(a, float), np.asarray(b, float)
-                assert np.allclose(a, b, rtol=1e-9, atol=1e-9), (count, np.abs(a - b).max())
-        if seen == {0, 1, 2}:
+                assert np.allclose(a, b, rtol=1e-9, atol=1e-9), (counts, np.abs(a - b).max())
+        if len(seen) == 6:
             break
         lanes = passes(params, lanes)
-    assert seen == {0, 1, 2}, seen
+    assert seen == {(part, kind) for part in (0, 1) for kind in (0, 1, 2)}, seen
 
 
 @functools.cache
@@ -854,54 +867,6 @@ def test_line_search_takes_the_whole_step_where_it_decreases_the_merit_else_the_
     else:
         want = -1.0
     assert float(u) == want and bool(accepted) == (want >= 0), (ms, m0, float(u))
-
-
-def test_gathered_trial_points_give_every_lane_its_own_iteration(robot, train):
-    # pool._advance_lanes evaluates the line search's first trial point in every lane and
-    # the others only in the busy lanes where the first does not decrease the merit,
-    # gathered into correction_width(L) lanes (rounds of them where more need it); each
-    # lane's iteration must be the one the vmapped per-lane iteration (jaxmpc._stepped:
-    # every trial point) gives it, in passes where no lane, one lane and more lanes than
-    # the width need them. Along the bench's loops the first is rejected in about 4 of
-    # 10,000 lane-iterations, so the first trial point here is twice the whole step, which
-    # the merit often rejects (the search then falls back on the others, as in any lane
-    # whose first is rejected). Tolerance 1e-9, as for the inertia correction above.
-    from vhmpc_jax import bench
-
-    L = 8
-    width = pool.correction_width(L)
-    st_ = _loop_static(robot)
-    solver = st_.solver._replace(batch_axis=batched.BATCH_AXIS, alphas=(2.0, 1.0, 0.5, 0.1, 0.02))
-    st_ = st_._replace(solver=solver)
-    params = bench.population_params(robot, train, bench.draw_population(L, seed=5))
-    lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
-
-    def rejected(p, ln):
-        pb = pool._problem(pool.Loop(robot, st_, p), ln.c, ln.q)
-        lin = jaxmpc._linearized(pb, ln.it)
-        tr = jaxmpc._trial(pb, ln.it, lin, pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu))
-        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st_.solver.alphas[0])[2]
-        return ln.busy & ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
-
-    needs = jax.jit(jax.vmap(rejected, axis_name=batched.BATCH_AXIS))
-    passes = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln)[0])
-    gathered = jax.jit(lambda p, ln: pool._advance_lanes(robot, st_, p, ln))
-    alone = jax.jit(jax.vmap(lambda p, ln: pool._advance(robot, st_, p, ln), axis_name=batched.BATCH_AXIS))
-    seen = set()
-    for _ in range(300):
-        count = int(np.sum(np.asarray(needs(params, lanes))))
-        kind = 0 if count == 0 else 1 if count <= width else 2
-        if kind not in seen:
-            seen.add(kind)
-            (got, got_end), (ref, ref_end) = gathered(params, lanes), alone(params, lanes)
-            assert np.array_equal(np.asarray(got_end), np.asarray(ref_end)), count
-            for a, b in zip(jax.tree.leaves(got.it), jax.tree.leaves(ref.it), strict=True):
-                a, b = np.asarray(a, float), np.asarray(b, float)
-                assert np.allclose(a, b, rtol=1e-9, atol=1e-9), (count, np.abs(a - b).max())
-        if seen == {0, 1, 2}:
-            break
-        lanes = passes(params, lanes)
-    assert seen == {0, 1, 2}, seen
 
 
 def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runner, train, evaluation, robot):
