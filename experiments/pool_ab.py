@@ -100,8 +100,19 @@ def all_or_gathered(every, system, plain, need):
 def separate_derivatives(dyn, y):
     """:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives` as it was before 2026-12-20's sixth session: RK4's
     Jacobian by ``jax.jacfwd`` in all five of y_k, and no second derivatives (the stage
-    Hessian then takes the weighted step's Hessian, :func:`jaxmpc._rk4_curvature`)."""
+    Hessian then takes the weighted step's Hessian, :func:`curvature_in_three` or
+    :func:`curvature_in_five`)."""
     return jax.jacfwd(dyn)(y), None
+
+
+def curvature_in_three(dyn, y, D, wv):
+    """:func:`vhmpc_jax.solvers.jaxmpc._rk4_curvature` as it was from 2026-12-20's fifth
+    session to its sixth: the Hessian of wv · RK4 in (θ, v, ω), apart from the Jacobian."""
+
+    def weighted(t):
+        return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
+
+    return jnp.zeros((5, 5), y.dtype).at[2:, 2:].set(jax.hessian(weighted)(y[2:]))
 
 
 def curvature_in_five(dyn, y, D, wv):
@@ -133,7 +144,7 @@ def five_direction_curvature():
 def separate_rk4_derivatives():
     """Within: RK4's Jacobian and curvature in the stage models as before 2026-12-20's sixth session: the
     Jacobian in five directions, the Hessian of the weighted step apart from it."""
-    return patched(_rk4_derivatives=separate_derivatives)
+    return patched(_rk4_derivatives=separate_derivatives, _rk4_curvature=curvature_in_three)
 
 
 @contextlib.contextmanager

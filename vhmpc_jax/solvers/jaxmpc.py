@@ -389,7 +389,7 @@ def _rk4_derivatives(dyn, y):
     not depend on the position (px, py enter x_{k+1} as themselves): their columns of the
     Jacobian are [I₂; 0] and every second derivative involving them is zero. Before
     2026-12-20's sixth session the Jacobian was ``jax.jacfwd`` in all five directions and the curvature
-    ``jax.hessian`` of the weighted step (:func:`_rk4_curvature`'s ``None`` case);
+    ``jax.hessian`` of the weighted step (``experiments.pool_ab``'s ``derivatives`` base);
     tests/test_jax.py's stage-model test against the Hessian through the rollout checks
     both, and ``experiments.pool_ab --variant derivatives`` times the change."""
 
@@ -405,17 +405,10 @@ def _rk4_derivatives(dyn, y):
 
 
 def _rk4_curvature(dyn, y, D, wv):
-    """∇²(wv · dyn)(y) (5, 5), dyn the RK4 step, from its second derivatives ``D`` in
-    (θ, v, ω) (:func:`_rk4_derivatives`); ``D`` None: the Hessian of the weighted step in
-    those three directions, as before 2026-12-20's sixth session (``experiments.pool_ab``)."""
-    if D is None:
-
-        def weighted(t):
-            return jnp.dot(wv, dyn(jnp.concatenate([y[:2], t])))
-
-        block = jax.hessian(weighted)(y[2:])
-    else:
-        block = sum(wv[i] * D[i] for i in range(D.shape[0]))
+    """∇²(wv · dyn)(y) (5, 5), dyn the RK4 step at y, from its second derivatives ``D`` in
+    (θ, v, ω) (:func:`_rk4_derivatives`). ``dyn`` and ``y`` are unused here; they are
+    what ``experiments.pool_ab``'s earlier versions of this function take the Hessian of."""
+    block = sum(wv[i] * D[i] for i in range(D.shape[0]))
     return jnp.zeros((5, 5), y.dtype).at[2:, 2:].set(block)
 
 
