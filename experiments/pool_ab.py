@@ -33,13 +33,15 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
   all of them in every lane; ``new`` takes the first that decreases the merit and
   evaluates the others only in the lanes where it does not
   (:func:`vhmpc_jax.loop.pool.other_trials`).
+- ``width``: ``base`` runs the inertia correction in one lane in 8 of a pass's (as
+  before 2026-12-21), ``new`` in one in :data:`vhmpc_jax.loop.pool.CORRECTION_SHARE`.
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 
-The first six change code (a context manager around ``base``'s tracing), the last two
+The first seven change code (a context manager around ``base``'s tracing), the last two
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -172,6 +174,18 @@ def two_corrections():
         pool.corrected = saved
 
 
+@contextlib.contextmanager
+def wider_correction():
+    """Within: the pool's inertia correction in one lane in 8 (as before 2026-12-21), not
+    :data:`vhmpc_jax.loop.pool.CORRECTION_SHARE`."""
+    saved = pool.CORRECTION_SHARE
+    pool.CORRECTION_SHARE = 8
+    try:
+        yield
+    finally:
+        pool.CORRECTION_SHARE = saved
+
+
 def timed_run(runner, params, batch: int, name: str) -> dict:
     """One timed run of a pool runner (:func:`pool.make_pool_runner`, compiled) over the
     population ``params`` of ``batch`` episodes: its wall time, episodes/s and work,
@@ -241,6 +255,7 @@ VARIANTS = {
     "curvature": five_direction_curvature,
     "derivatives": separate_rk4_derivatives,
     "trials": every_trial_point,
+    "width": wider_correction,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

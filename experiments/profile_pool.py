@@ -2,6 +2,7 @@
 
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
                                        [--inertia] [--trials] [--compare-trig]
+                                       [--correction-widths 1,2,4,8]
                                        [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
@@ -20,7 +21,11 @@ ones that need the inertia correction, which :func:`vhmpc_jax.loop.pool._advance
 gathers into ``pool.correction_width`` lanes). With ``--trials``, likewise the busy lanes
 whose line search's first trial point does not decrease the merit (the ones in which the
 pool evaluates the other trial points, :func:`vhmpc_jax.loop.pool.other_trials`).
-With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
+With ``--correction-widths 1,2,4,8``, the inertia correction alone
+(:func:`jaxmpc.corrected_gains`, vmapped) is timed on the first Newton systems of that
+many of the lanes, the widths in turn, three rounds (what one round of
+:func:`vhmpc_jax.loop.pool.corrected` costs at each width; docs/jax.md, "The inertia
+correction in fewer lanes"). With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
@@ -156,6 +161,28 @@ def compare_trig(passes, libm_passes, p, lanes0, n: int, rounds: int = 3):
     return times
 
 
+def correction_rounds(robot, st, p, lanes0, widths: list[int], calls: int = 300, rounds: int = 3):
+    """{width: [µs per call, one per round]} of the inertia correction alone, vmapped over
+    the first ``width`` lanes' Newton systems at their first iterate (the widths in turn,
+    ``rounds`` times, after one call each that compiles)."""
+    lin, sys = jax.jit(jax.vmap(lambda p, ln: pool._lane_system(robot, st, p, ln)))(p, lanes0)
+    sm = lin.model
+    system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
+    every = jax.jit(jax.vmap(lambda *a: jaxmpc.corrected_gains(st.solver, *a)))
+    parts = {w: jax.tree.map(lambda a, w=w: a[:w], system) for w in widths}
+    for w in widths:
+        jax.block_until_ready(every(*parts[w]))
+    out = {w: [] for w in widths}
+    for _ in range(rounds):
+        for w in widths:
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                got = every(*parts[w])
+            jax.block_until_ready(got)
+            out[w].append((time.perf_counter() - t0) / calls * 1e6)
+    return out
+
+
 def iterations_only(robot, st):
     """A pass without the ends of steps: the interior-point iteration in every lane, as the
     pass runs it (:func:`pool._advance_lanes`; a lane whose solve has ended iterates on,
@@ -224,6 +251,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also count each pass's lanes whose first line-search trial point is rejected",
     )
     ap.add_argument(
+        "--correction-widths",
+        default="",
+        metavar="W1,W2,...",
+        help="also time the inertia correction alone at these widths (at most --lanes)",
+    )
+    ap.add_argument(
         "--compare-trig",
         action="store_true",
         help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
@@ -263,6 +296,17 @@ def main(argv: list[str] | None = None) -> int:
                 f"({(best - alone) / best:.0%})",
                 flush=True,
             )
+        if args.correction_widths:
+            ws = [int(t) for t in args.correction_widths.split(",")]
+            if max(ws) > L or min(ws) < 1:
+                ap.error(f"--correction-widths {args.correction_widths}: expected widths from 1 to --lanes ({L})")
+            got = correction_rounds(robot, st, p, lanes0, ws)
+            for w, us in got.items():
+                print(
+                    f"  inertia correction alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs per call "
+                    f"(best {min(us):.1f}, {min(us) / w:.1f} per lane)",
+                    flush=True,
+                )
         if args.inertia:
             counts = inertia_counts(robot, st, p, lanes0, args.passes)
             width = pool.correction_width(L)
