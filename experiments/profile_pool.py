@@ -25,7 +25,8 @@ With ``--correction-widths 1,2,4,8``, the inertia correction alone
 (:func:`jaxmpc.corrected_gains`, vmapped) is timed on the first Newton systems of that
 many of the lanes, the widths in turn, three rounds (what one round of
 :func:`vhmpc_jax.loop.pool.corrected` costs at each width; docs/jax.md, "The inertia
-correction in fewer lanes"). With ``--compare-trig``, the pass is compiled a second time with ``jnp.sin``/``jnp.cos``
+correction in fewer lanes"). With ``--compare-trig``, the pass is compiled a second time
+with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
@@ -299,12 +300,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.correction_widths:
             ws = [int(t) for t in args.correction_widths.split(",")]
             if max(ws) > L or min(ws) < 1:
-                ap.error(f"--correction-widths {args.correction_widths}: expected widths from 1 to --lanes ({L})")
+                ap.error(
+                    f"--correction-widths {args.correction_widths}: expected widths from 1 to --lanes ({L})"
+                )
             got = correction_rounds(robot, st, p, lanes0, ws)
             for w, us in got.items():
                 print(
-                    f"  inertia correction alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs per call "
-                    f"(best {min(us):.1f}, {min(us) / w:.1f} per lane)",
+                    f"  inertia correction alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
+                    f"per call (best {min(us):.1f}, {min(us) / w:.1f} per lane)",
                     flush=True,
                 )
         if args.inertia:
