@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax.bench import classes_arg, lanes_arg, main, shares_arg, solver_options
+from vhmpc_jax.bench import classes_arg, ipopt_slots, lanes_arg, main, rate_of, shares_arg, solver_options
 
 
 def test_solver_options_are_parsed_as_their_fields_types():
@@ -62,6 +62,44 @@ def test_lanes_are_one_width_or_decreasing_widths():
     for bad in ("16,16", "2,16", "0", "sixteen", "16,"):
         with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
             lanes_arg(bad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(episodes=st.integers(0, 200), batches=st.integers(1, 8))
+def test_ipopt_episodes_are_spread_evenly_before_and_after_every_batch(episodes, batches):
+    # the bench runs IPOPT's episodes in a slot before the first batch and one after
+    # each, so that its rate comes from the same minutes as the JAX rates
+    slots = ipopt_slots(episodes, batches)
+    assert len(slots) == batches + 1
+    assert sum(slots) == episodes
+    assert max(slots) - min(slots) <= 1
+    assert slots == sorted(slots, reverse=True)  # the earlier slots the fuller
+
+
+def test_ipopt_slots_refuse_what_cannot_be_spread():
+    for episodes, batches in ((-1, 3), (10, 0)):
+        with pytest.raises(ValueError, match=f"{episodes} episodes over {batches} batches"):
+            ipopt_slots(episodes, batches)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    ran=st.lists(st.tuples(st.integers(1, 20), st.floats(0.01, 100.0)), max_size=6),
+    empty=st.lists(st.integers(0, 6), max_size=3),
+)
+def test_ipopt_rate_is_all_slots_episodes_over_all_their_seconds(ran, empty):
+    # slots where no episode ran count (0, 0.0), as the bench records them
+    runs = list(ran)
+    for at in empty:
+        runs.insert(min(at, len(runs)), (0, 0.0))
+    got = rate_of(runs)
+    if not ran:
+        assert got is None
+        return
+    assert got == pytest.approx(sum(e for e, _ in ran) / sum(t for _, t in ran), rel=1e-12)
+    # a mediant: between the slowest and the fastest slot's rate
+    rates = [e / t for e, t in ran]
+    assert min(rates) * (1 - 1e-12) <= got <= max(rates) * (1 + 1e-12)
 
 
 @settings(max_examples=50, deadline=None)

@@ -11,11 +11,14 @@ the steps their horizon choices have in common unless ``--no-share``) is compile
 times (best time kept), and so is the lockstep batch
 (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step together) for
 comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
-individuals one after another in the same process (``0``: none, and then the bench needs
-no CasADi: the accelerator run, on a machine where it is not installed, reports
-episodes/s alone).
-Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``,
-``ratio_vs_ipopt`` (best batch over IPOPT), ``compile_s``, ``peak_rss_mb``,
+individuals one after another in the same process, in slots before the first batch and
+after each (:func:`ipopt_slots`: its rate comes from the same minutes as the JAX rates;
+``0``: none, and then the bench needs no CasADi: the accelerator run, on a machine where
+it is not installed, reports episodes/s alone).
+Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``
+(over all its slots; ``ipopt_runs``: each slot's episodes and seconds),
+``ratio_vs_ipopt`` (best batch over IPOPT; ``ratio_vs_ipopt_nearby``: each batch over
+IPOPT's rate in the slots just before and after it), ``compile_s``, ``peak_rss_mb``,
 ``projected_search_s`` (10,050 evaluations at the best rate), ``flops_per_episode``
 (counted on the jaxpr with loop trip counts: :mod:`vhmpc_jax.flops`), the achieved
 flop rate and its fraction of the CPU's nominal float64 peak, and the machine.
@@ -109,6 +112,22 @@ def population_params(robot, scenario, pop) -> batched.EpisodeParams:
         rule = robot.with_rule(th, int(big)).horizon_rule
         items.append(batched.with_rule(one, rule.k, rule.large_per_size))
     return jax.tree.map(jnp.asarray, batched.stack(items))
+
+
+def ipopt_slots(episodes: int, batches: int) -> list[int]:
+    """How many of the IPOPT reference's ``episodes`` run before the first of ``batches``
+    batch measurements and after each (``batches`` + 1 slots, as even as they divide,
+    the earlier slots the fuller): so that IPOPT's rate is measured over the same minutes
+    as the JAX rates, on a machine whose speed drifts within them (docs/jax.md)."""
+    if episodes < 0 or batches < 1:
+        raise ValueError(f"ipopt_slots: {episodes} episodes over {batches} batches: expected ≥ 0 and ≥ 1")
+    return [len(a) for a in np.array_split(np.arange(episodes), batches + 1)]
+
+
+def rate_of(runs: list[tuple[int, float]]) -> float | None:
+    """Episodes per second over ``runs`` of (episodes, seconds); None where none ran."""
+    n, t = sum(e for e, _ in runs), sum(s for _, s in runs)
+    return n / t if n and t > 0 else None
 
 
 def lanes_arg(text: str) -> tuple[int, ...]:
@@ -237,15 +256,31 @@ def _bench(args, overrides: dict) -> int:
     biggest = max(batches)
     pop = draw_population(biggest, args.seed)
 
-    ipopt_rate = None
-    if args.ipopt_episodes:
+    # IPOPT's episodes (the population's first --ipopt-episodes individuals, one after
+    # another) in slots before the first batch and after each, so that its rate and the
+    # JAX rates come from the same minutes (ipopt_slots)
+    ipopt_queue = list(pop[: args.ipopt_episodes])
+    slots = ipopt_slots(args.ipopt_episodes, len(batches))
+    ipopt_runs: list[tuple[int, float]] = []
+
+    def run_ipopt(count: int) -> None:
+        if not count:
+            ipopt_runs.append((0, 0.0))
+            return
         from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
 
         t0 = time.perf_counter()
-        for th, big in pop[: args.ipopt_episodes]:
+        for th, big in ipopt_queue[:count]:
             run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
-        ipopt_rate = args.ipopt_episodes / (time.perf_counter() - t0)
-        print(f"IPOPT: {ipopt_rate:.2f} episodes/s (serial, one process)", flush=True)
+        del ipopt_queue[:count]
+        ipopt_runs.append((count, time.perf_counter() - t0))
+        print(
+            f"IPOPT: {rate_of(ipopt_runs[-1:]):.2f} episodes/s over {count} episodes "
+            f"(serial, one process; slot {len(ipopt_runs)} of {len(slots)})",
+            flush=True,
+        )
+
+    run_ipopt(slots[0])
     out = Path(args.out)
     # under jax.distributed every process runs the same measurements; process 0 writes
     partial = out / "batches.jsonl" if hosts.is_main() else None
@@ -316,6 +351,7 @@ def _bench(args, overrides: dict) -> int:
         if partial is not None:
             append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
         if args.no_lockstep:
+            run_ipopt(slots[len(ipopt_runs)])
             continue
         # the lockstep batch (every member's control step together), for comparison
         if hosts.process_count() > 1:  # each process places its own devices' blocks
@@ -348,6 +384,10 @@ def _bench(args, overrides: dict) -> int:
             f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
             flush=True,
         )
+        run_ipopt(slots[len(ipopt_runs)])
+    ipopt_rate = rate_of(ipopt_runs)
+    # each batch against IPOPT's rate in the slots just before and after it
+    nearby = {b: rate_of(ipopt_runs[i : i + 2]) for i, b in enumerate(batches)}
     best_b = max(rates, key=rates.get)
     best_rate = rates[best_b]
     # Arithmetic of one episode (the jaxpr's flops with the loops' trip counts, see
@@ -369,6 +409,9 @@ def _bench(args, overrides: dict) -> int:
         "episodes_per_s": rates,
         "ipopt_episodes_per_s": ipopt_rate,
         "ratio_vs_ipopt": best_rate / ipopt_rate if ipopt_rate else None,
+        "ipopt_runs": [{"episodes": e, "seconds": t} for e, t in ipopt_runs],
+        "ipopt_episodes_per_s_nearby": nearby,
+        "ratio_vs_ipopt_nearby": {b: rates[b] / r if r else None for b, r in nearby.items()},
         "best_batch": best_b,
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -400,7 +443,13 @@ def _bench(args, overrides: dict) -> int:
     if not hosts.is_main():
         return 0
     path = write_json(result, out / "bench.json")
-    ratio = "no IPOPT run" if ipopt_rate is None else f"ratio {result['ratio_vs_ipopt']:.3g}x"
+    near = result["ratio_vs_ipopt_nearby"][best_b]
+    ratio = (
+        "no IPOPT run"
+        if ipopt_rate is None
+        else f"ratio {result['ratio_vs_ipopt']:.3g}x"
+        + ("" if near is None else f" ({near:.3g}x against IPOPT's slots beside batch {best_b})")
+    )
     print(
         f"{ratio}, projected 10,050-evaluation search "
         f"{result['projected_search_s']:.0f} s, {flops_episode / 1e6:.0f} MFLOP/episode, "
