@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax.bench import classes_arg, ipopt_slots, lanes_arg, main, rate_of, shares_arg, solver_options
+from vhmpc_jax.bench import classes_arg, lanes_arg, main, nearby_rates, rate_of, shares_arg, solver_options
 
 
 def test_solver_options_are_parsed_as_their_fields_types():
@@ -64,22 +64,22 @@ def test_lanes_are_one_width_or_decreasing_widths():
             lanes_arg(bad)
 
 
-@settings(max_examples=200, deadline=None)
-@given(episodes=st.integers(0, 200), batches=st.integers(1, 8))
-def test_ipopt_episodes_are_spread_evenly_before_and_after_every_batch(episodes, batches):
-    # the bench runs IPOPT's episodes in a slot before the first batch and one after
-    # each, so that its rate comes from the same minutes as the JAX rates
-    slots = ipopt_slots(episodes, batches)
-    assert len(slots) == batches + 1
-    assert sum(slots) == episodes
-    assert max(slots) - min(slots) <= 1
-    assert slots == sorted(slots, reverse=True)  # the earlier slots the fuller
-
-
-def test_ipopt_slots_refuse_what_cannot_be_spread():
-    for episodes, batches in ((-1, 3), (10, 0)):
-        with pytest.raises(ValueError, match=f"{episodes} episodes over {batches} batches"):
-            ipopt_slots(episodes, batches)
+@settings(max_examples=100, deadline=None)
+@given(
+    slots=st.lists(st.tuples(st.integers(1, 20), st.floats(0.01, 100.0)), min_size=2, max_size=6),
+    first=st.integers(1, 5000),
+)
+def test_each_batch_is_set_against_ipopts_slots_just_before_and_after_it(slots, first):
+    # the bench times IPOPT's episodes before the first batch and after each: batch i
+    # lies between slots i and i + 1
+    batches = [first * (i + 1) for i in range(len(slots) - 1)]
+    got = nearby_rates(slots, batches)
+    assert list(got) == batches
+    for i, b in enumerate(batches):
+        (e0, t0), (e1, t1) = slots[i], slots[i + 1]
+        assert got[b] == pytest.approx((e0 + e1) / (t0 + t1), rel=1e-12)
+    with pytest.raises(ValueError, match=f"{len(slots)} IPOPT slots for {len(slots)} batches"):
+        nearby_rates(slots, [*batches, 10**6])
 
 
 @settings(max_examples=100, deadline=None)

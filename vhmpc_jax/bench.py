@@ -11,14 +11,15 @@ the steps their horizon choices have in common unless ``--no-share``) is compile
 times (best time kept), and so is the lockstep batch
 (:func:`vhmpc_jax.loop.batched.sharded`: every member's control step together) for
 comparison; the IPOPT reference runs ``--ipopt-episodes`` of the
-individuals one after another in the same process, in slots before the first batch and
-after each (:func:`ipopt_slots`: its rate comes from the same minutes as the JAX rates;
+individuals one after another in the same process, the same ones before the first batch
+and again after each (its rate then comes from the same minutes as the JAX rates;
 ``0``: none, and then the bench needs no CasADi: the accelerator run, on a machine where
 it is not installed, reports episodes/s alone).
 Writes ``bench.json``: ``episodes_per_s`` (batch → value), ``ipopt_episodes_per_s``
 (over all its slots; ``ipopt_runs``: each slot's episodes and seconds),
 ``ratio_vs_ipopt`` (best batch over IPOPT; ``ratio_vs_ipopt_nearby``: each batch over
-IPOPT's rate in the slots just before and after it), ``compile_s``, ``peak_rss_mb``,
+IPOPT's rate in the slots just before and after it, :func:`nearby_rates`), ``compile_s``,
+``peak_rss_mb``,
 ``projected_search_s`` (10,050 evaluations at the best rate), ``flops_per_episode``
 (counted on the jaxpr with loop trip counts: :mod:`vhmpc_jax.flops`), the achieved
 flop rate and its fraction of the CPU's nominal float64 peak, and the machine.
@@ -114,14 +115,14 @@ def population_params(robot, scenario, pop) -> batched.EpisodeParams:
     return jax.tree.map(jnp.asarray, batched.stack(items))
 
 
-def ipopt_slots(episodes: int, batches: int) -> list[int]:
-    """How many of the IPOPT reference's ``episodes`` run before the first of ``batches``
-    batch measurements and after each (``batches`` + 1 slots, as even as they divide,
-    the earlier slots the fuller): so that IPOPT's rate is measured over the same minutes
-    as the JAX rates, on a machine whose speed drifts within them (docs/jax.md)."""
-    if episodes < 0 or batches < 1:
-        raise ValueError(f"ipopt_slots: {episodes} episodes over {batches} batches: expected ≥ 0 and ≥ 1")
-    return [len(a) for a in np.array_split(np.arange(episodes), batches + 1)]
+def nearby_rates(runs: list[tuple[int, float]], batches: list[int]) -> dict:
+    """Each batch's IPOPT rate from the two slots beside it: ``runs`` are the slots'
+    (episodes, seconds), one before the first batch and one after each."""
+    if len(runs) != len(batches) + 1:
+        raise ValueError(
+            f"nearby_rates: {len(runs)} IPOPT slots for {len(batches)} batches: expected one more"
+        )
+    return {b: rate_of(runs[i : i + 2]) for i, b in enumerate(batches)}
 
 
 def rate_of(runs: list[tuple[int, float]]) -> float | None:
@@ -171,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         "--ipopt-episodes",
         type=int,
         default=10,
-        help="IPOPT episodes for its serial rate (0: none, no CasADi needed; no ratio then)",
+        help="IPOPT episodes for its serial rate, timed before the first batch and after each "
+        "(0: none, no CasADi needed; no ratio then)",
     )
     ap.add_argument("--seed", type=int, default=0, help="seed of the benchmark population")
     ap.add_argument(
@@ -257,30 +259,27 @@ def _bench(args, overrides: dict) -> int:
     pop = draw_population(biggest, args.seed)
 
     # IPOPT's episodes (the population's first --ipopt-episodes individuals, one after
-    # another) in slots before the first batch and after each, so that its rate and the
-    # JAX rates come from the same minutes (ipopt_slots)
-    ipopt_queue = list(pop[: args.ipopt_episodes])
-    slots = ipopt_slots(args.ipopt_episodes, len(batches))
+    # another), the same ones in a slot before the first batch and in one after each, so
+    # that its rate and the JAX rates come from the same minutes
     ipopt_runs: list[tuple[int, float]] = []
 
-    def run_ipopt(count: int) -> None:
-        if not count:
+    def run_ipopt() -> None:
+        if not args.ipopt_episodes:
             ipopt_runs.append((0, 0.0))
             return
         from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
 
         t0 = time.perf_counter()
-        for th, big in ipopt_queue[:count]:
+        for th, big in pop[: args.ipopt_episodes]:
             run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
-        del ipopt_queue[:count]
-        ipopt_runs.append((count, time.perf_counter() - t0))
+        ipopt_runs.append((args.ipopt_episodes, time.perf_counter() - t0))
         print(
-            f"IPOPT: {rate_of(ipopt_runs[-1:]):.2f} episodes/s over {count} episodes "
-            f"(serial, one process; slot {len(ipopt_runs)} of {len(slots)})",
+            f"IPOPT: {rate_of(ipopt_runs[-1:]):.2f} episodes/s (serial, one process; "
+            f"slot {len(ipopt_runs)} of {len(batches) + 1})",
             flush=True,
         )
 
-    run_ipopt(slots[0])
+    run_ipopt()
     out = Path(args.out)
     # under jax.distributed every process runs the same measurements; process 0 writes
     partial = out / "batches.jsonl" if hosts.is_main() else None
@@ -351,7 +350,7 @@ def _bench(args, overrides: dict) -> int:
         if partial is not None:
             append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
         if args.no_lockstep:
-            run_ipopt(slots[len(ipopt_runs)])
+            run_ipopt()
             continue
         # the lockstep batch (every member's control step together), for comparison
         if hosts.process_count() > 1:  # each process places its own devices' blocks
@@ -384,10 +383,10 @@ def _bench(args, overrides: dict) -> int:
             f"batch iterations per step {iters[b]['lockstep_batch_max_per_step_mean']:.1f})",
             flush=True,
         )
-        run_ipopt(slots[len(ipopt_runs)])
+        run_ipopt()
     ipopt_rate = rate_of(ipopt_runs)
     # each batch against IPOPT's rate in the slots just before and after it
-    nearby = {b: rate_of(ipopt_runs[i : i + 2]) for i, b in enumerate(batches)}
+    nearby = nearby_rates(ipopt_runs, batches)
     best_b = max(rates, key=rates.get)
     best_rate = rates[best_b]
     # Arithmetic of one episode (the jaxpr's flops with the loops' trip counts, see
