@@ -68,7 +68,7 @@ CPU_LANES_MAX = 64
 CPU_EPISODES_PER_LANE = 8
 # The inertia correction runs in one lane in CORRECTION_SHARE of a pass's (_advance_lanes),
 # in rounds of that many where more need it: 2 of 64 on a CPU. Its cost grows with its
-# lanes (a round in 8 lanes costs about 4 in 1), and along the bench's closed loops about
+# lanes (a round in 8 lanes costs about four times one in 1), and along the closed loops about
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
 # 64) before 2026-12-21 (docs/jax.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
