@@ -2,7 +2,7 @@
 
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
                                        [--inertia] [--trials] [--compare-trig]
-                                       [--correction-widths 1,2,4,8]
+                                       [--correction-widths 1,2,4,8] [--ends-widths 8,16,64]
                                        [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
@@ -25,7 +25,9 @@ With ``--correction-widths 1,2,4,8``, the inertia correction alone
 (:func:`jaxmpc.corrected_gains`, vmapped) is timed on the first Newton systems of that
 many of the lanes, the widths in turn, three rounds (what one round of
 :func:`vhmpc_jax.loop.pool.corrected` costs at each width; docs/jax.md, "The inertia
-correction in fewer lanes"). With ``--compare-trig``, the pass is compiled a second time
+correction in fewer lanes"). With ``--ends-widths 8,16,64``, likewise the ends of control
+steps alone (:func:`vhmpc_jax.loop.pool._end_step`, vmapped, every lane ending) on that
+many lanes at their episodes' start. With ``--compare-trig``, the pass is compiled a second time
 with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
@@ -184,6 +186,26 @@ def correction_rounds(robot, st, p, lanes0, widths: list[int], calls: int = 300,
     return out
 
 
+def ends_rounds(robot, st, p, lanes0, widths: list[int], calls: int = 300, rounds: int = 3):
+    """{width: [µs per call, one per round]} of the ends of control steps alone, vmapped
+    over the first ``width`` lanes with every one ending (the widths in turn, ``rounds``
+    times, after one call each that compiles)."""
+    ends = jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
+    parts = {w: jax.tree.map(lambda a, w=w: a[:w], (p, lanes0)) for w in widths}
+    for w in widths:
+        jax.block_until_ready(ends(*parts[w], jnp.ones(w, bool)))
+    out = {w: [] for w in widths}
+    for _ in range(rounds):
+        for w in widths:
+            solved = jnp.ones(w, bool)
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                got = ends(*parts[w], solved)
+            jax.block_until_ready(got)
+            out[w].append((time.perf_counter() - t0) / calls * 1e6)
+    return out
+
+
 def iterations_only(robot, st):
     """A pass without the ends of steps: the interior-point iteration in every lane, as the
     pass runs it (:func:`pool._advance_lanes`; a lane whose solve has ended iterates on,
@@ -258,6 +280,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the inertia correction alone at these widths (at most --lanes)",
     )
     ap.add_argument(
+        "--ends-widths",
+        default="",
+        metavar="W1,W2,...",
+        help="also time the ends of control steps alone at these widths (at most --lanes)",
+    )
+    ap.add_argument(
         "--compare-trig",
         action="store_true",
         help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
@@ -308,6 +336,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"  inertia correction alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
                     f"per call (best {min(us):.1f}, {min(us) / w:.1f} per lane)",
+                    flush=True,
+                )
+        if args.ends_widths:
+            ws = [int(t) for t in args.ends_widths.split(",")]
+            if max(ws) > L or min(ws) < 1:
+                ap.error(f"--ends-widths {args.ends_widths}: expected widths from 1 to --lanes ({L})")
+            for w, us in ends_rounds(robot, st, p, lanes0, ws).items():
+                print(
+                    f"  ends of steps alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
+                    f"per call (best {min(us):.1f}, {min(us) / w:.2f} per lane)",
                     flush=True,
                 )
         if args.inertia:
