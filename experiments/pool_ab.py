@@ -21,7 +21,9 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
   ``new`` from :mod:`vhmpc_jax.trig` (:func:`experiments.profile_pool.libm_trig`).
 - ``correction``: ``base`` runs the inertia correction in one round of gathered lanes
   where they fit and in every lane otherwise (:func:`all_or_gathered`), ``new`` in as
-  many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`).
+  many rounds of gathered lanes as it takes (:func:`vhmpc_jax.loop.pool.corrected`),
+  both at the current width (:func:`vhmpc_jax.loop.pool.correction_width`: 2 of 64 lanes
+  since 2026-12-21, 8 of 64 when docs/jax.md's figures for this variant were taken).
 - ``curvature``: ``base`` takes RK4's Jacobian and its curvature in a stage Hessian in
   all five of y_k = (x_k, u_k), as before 2026-12-20's fifth session; ``new`` is the
   code as it is (since 2026-12-20's sixth session with the ``derivatives`` change too; the figures of
