@@ -164,46 +164,56 @@ def compare_trig(passes, libm_passes, p, lanes0, n: int, rounds: int = 3):
     return times
 
 
-def correction_rounds(robot, st, p, lanes0, widths: list[int], calls: int = 300, rounds: int = 3):
-    """{width: [µs per call, one per round]} of the inertia correction alone, vmapped over
-    the first ``width`` lanes' Newton systems at their first iterate (the widths in turn,
-    ``rounds`` times, after one call each that compiles)."""
+def in_turn(fn, args_of, widths: list[int], calls: int = 300, rounds: int = 3) -> dict:
+    """{width: [µs per call, one per round]} of ``fn(*args_of(width))``, the widths in
+    turn, ``rounds`` times, after one call each that compiles."""
+    args = {w: args_of(w) for w in widths}
+    for w in widths:
+        jax.block_until_ready(fn(*args[w]))
+    out = {w: [] for w in widths}
+    for _ in range(rounds):
+        for w in widths:
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                got = fn(*args[w])
+            jax.block_until_ready(got)
+            out[w].append((time.perf_counter() - t0) / calls * 1e6)
+    return out
+
+
+def correction_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
+    """:func:`in_turn` of the inertia correction alone, vmapped over the first ``width``
+    lanes' Newton systems at their first iterate."""
     lin, sys = jax.jit(jax.vmap(lambda p, ln: pool._lane_system(robot, st, p, ln)))(p, lanes0)
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     every = jax.jit(jax.vmap(lambda *a: jaxmpc.corrected_gains(st.solver, *a)))
-    parts = {w: jax.tree.map(lambda a, w=w: a[:w], system) for w in widths}
-    for w in widths:
-        jax.block_until_ready(every(*parts[w]))
-    out = {w: [] for w in widths}
-    for _ in range(rounds):
-        for w in widths:
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                got = every(*parts[w])
-            jax.block_until_ready(got)
-            out[w].append((time.perf_counter() - t0) / calls * 1e6)
-    return out
+    return in_turn(every, lambda w: jax.tree.map(lambda a: a[:w], system), widths)
 
 
-def ends_rounds(robot, st, p, lanes0, widths: list[int], calls: int = 300, rounds: int = 3):
-    """{width: [µs per call, one per round]} of the ends of control steps alone, vmapped
-    over the first ``width`` lanes with every one ending (the widths in turn, ``rounds``
-    times, after one call each that compiles)."""
+def ends_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
+    """:func:`in_turn` of the ends of control steps alone, vmapped over the first
+    ``width`` lanes with every one ending."""
     ends = jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
-    parts = {w: jax.tree.map(lambda a, w=w: a[:w], (p, lanes0)) for w in widths}
-    for w in widths:
-        jax.block_until_ready(ends(*parts[w], jnp.ones(w, bool)))
-    out = {w: [] for w in widths}
-    for _ in range(rounds):
-        for w in widths:
-            solved = jnp.ones(w, bool)
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                got = ends(*parts[w], solved)
-            jax.block_until_ready(got)
-            out[w].append((time.perf_counter() - t0) / calls * 1e6)
-    return out
+    return in_turn(ends, lambda w: (*jax.tree.map(lambda a: a[:w], (p, lanes0)), jnp.ones(w, bool)), widths)
+
+
+def parse_widths(ap, flag: str, text: str, lanes: int) -> list[int]:
+    """``flag``'s comma-separated widths, each from 1 to ``lanes`` (else the parser's error)."""
+    ws = [int(t) for t in text.split(",")]
+    if max(ws) > lanes or min(ws) < 1:
+        ap.error(f"{flag} {text}: expected widths from 1 to --lanes ({lanes})")
+    return ws
+
+
+def print_by_width(what: str, rounds: dict) -> None:
+    """Each width's rounds (:func:`in_turn`) as ``what``."""
+    for w, us in rounds.items():
+        print(
+            f"  {what} in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
+            f"per call (best {min(us):.1f}, {min(us) / w:.2f} per lane)",
+            flush=True,
+        )
 
 
 def iterations_only(robot, st):
@@ -325,29 +335,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"({(best - alone) / best:.0%})",
                 flush=True,
             )
-        if args.correction_widths:
-            ws = [int(t) for t in args.correction_widths.split(",")]
-            if max(ws) > L or min(ws) < 1:
-                ap.error(
-                    f"--correction-widths {args.correction_widths}: expected widths from 1 to --lanes ({L})"
-                )
-            got = correction_rounds(robot, st, p, lanes0, ws)
-            for w, us in got.items():
-                print(
-                    f"  inertia correction alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
-                    f"per call (best {min(us):.1f}, {min(us) / w:.1f} per lane)",
-                    flush=True,
-                )
-        if args.ends_widths:
-            ws = [int(t) for t in args.ends_widths.split(",")]
-            if max(ws) > L or min(ws) < 1:
-                ap.error(f"--ends-widths {args.ends_widths}: expected widths from 1 to --lanes ({L})")
-            for w, us in ends_rounds(robot, st, p, lanes0, ws).items():
-                print(
-                    f"  ends of steps alone in {w} lanes: {', '.join(f'{t:.1f}' for t in us)} µs "
-                    f"per call (best {min(us):.1f}, {min(us) / w:.2f} per lane)",
-                    flush=True,
-                )
+        for flag, text, rounds, what in (
+            ("--correction-widths", args.correction_widths, correction_rounds, "inertia correction alone"),
+            ("--ends-widths", args.ends_widths, ends_rounds, "ends of steps alone"),
+        ):
+            if text:
+                print_by_width(what, rounds(robot, st, p, lanes0, parse_widths(ap, flag, text, L)))
         if args.inertia:
             counts = inertia_counts(robot, st, p, lanes0, args.passes)
             width = pool.correction_width(L)
