@@ -3,6 +3,7 @@
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
                                        [--inertia] [--trials] [--compare-trig]
                                        [--correction-widths 1,2,4,8] [--ends-widths 8,16,64]
+                                       [--ends-kernels]
                                        [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
@@ -27,7 +28,11 @@ many of the lanes, the widths in turn, three rounds (what one round of
 :func:`vhmpc_jax.loop.pool.corrected` costs at each width; docs/jax.md, "The inertia
 correction in fewer lanes"). With ``--ends-widths 8,16,64``, likewise the ends of control
 steps alone (:func:`vhmpc_jax.loop.pool._end_step`, vmapped, every lane ending) on that
-many lanes at their episodes' start. With ``--compare-trig``, the pass is compiled a second time
+many lanes at their episodes' start. With ``--ends-kernels``, the ends of control steps
+alone are compiled for ``--lanes`` lanes and their kernels counted by kind (XLA's top-level
+instructions: fusions, copies and the rest), with the fusions that compute no more than a
+select or a copy (what a lane's ``pick`` would cost where XLA did not fuse it into the
+value's producer). With ``--compare-trig``, the pass is compiled a second time
 with ``jnp.sin``/``jnp.cos``
 (XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
 in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
@@ -198,6 +203,44 @@ def ends_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
     return in_turn(ends, lambda w: (*jax.tree.map(lambda a: a[:w], (p, lanes0)), jnp.ones(w, bool)), widths)
 
 
+TRIVIAL = frozenset(
+    {"parameter", "constant", "broadcast", "reshape", "bitcast", "select", "copy", "transpose"}
+)
+
+
+def kernel_counts(hlo: str) -> tuple[collections.Counter, list[str]]:
+    """(The entry computation's instructions by opcode, parameters and the result tuple
+    left out; the fusions among them whose fused computation holds nothing but
+    :data:`TRIVIAL` instructions: a select, a copy or a transpose of their operands)."""
+    blocks = {b.split(" ", 1)[0].lstrip("%"): b for b in re.split(r"\n(?=\S)", hlo)}
+    entry = next(b for b in blocks.values() if b.startswith("ENTRY"))
+    ops, trivial = collections.Counter(), []
+    for line in entry.splitlines()[1:]:
+        m = re.match(r"\s+%?([\w.\-]+) = .*? ([a-z\-]+)\(", line)
+        if not m or m.group(2) in ("parameter", "tuple", "get-tuple-element", "constant"):
+            continue
+        ops[m.group(2)] += 1
+        called = re.search(r"calls=%?([\w.\-]+)", line)
+        if m.group(2) == "fusion" and called:
+            kinds = set(re.findall(r"= \S+ ([a-z\-]+)\(", blocks.get(called.group(1), "")))
+            if kinds <= TRIVIAL:
+                trivial.append(m.group(1))
+    return ops, trivial
+
+
+def ends_kernels(robot, st, p, lanes0) -> str:
+    """:func:`kernel_counts` of the ends of control steps alone, every lane ending, as a line."""
+    L = lanes0.busy.shape[0]
+    ends = jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
+    ops, trivial = kernel_counts(ends.lower(p, lanes0, jnp.ones(L, bool)).compile().as_text())
+    kinds = ", ".join(f"{k} {n}" for k, n in ops.most_common())
+    return (
+        f"  ends of steps alone in {L} lanes: {sum(ops.values())} kernels ({kinds}); "
+        f"of the fusions, {len(trivial)} only select, copy or transpose ({', '.join(trivial)}); "
+        f"a lane holds {len(jax.tree.leaves(lanes0))} arrays"
+    )
+
+
 def parse_widths(ap, flag: str, text: str, lanes: int) -> list[int]:
     """``flag``'s comma-separated widths, each from 1 to ``lanes`` (else the parser's error)."""
     ws = [int(t) for t in text.split(",")]
@@ -296,6 +339,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the ends of control steps alone at these widths (at most --lanes)",
     )
     ap.add_argument(
+        "--ends-kernels",
+        action="store_true",
+        help="also count the kernels of the ends of control steps alone, compiled for --lanes",
+    )
+    ap.add_argument(
         "--compare-trig",
         action="store_true",
         help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
@@ -341,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         ):
             if text:
                 print_by_width(what, rounds(robot, st, p, lanes0, parse_widths(ap, flag, text, L)))
+        if args.ends_kernels:
+            print(ends_kernels(robot, st, p, lanes0), flush=True)
         if args.inertia:
             counts = inertia_counts(robot, st, p, lanes0, args.passes)
             width = pool.correction_width(L)
