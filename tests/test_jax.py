@@ -665,6 +665,11 @@ def _assert_same_episodes(got, ref, pairs, iterations_apart=0):
         assert np.abs(np.asarray(got.x_final[j]) - np.asarray(ref.x_final[i])).max() <= 1e-6
 
 
+# the tests of pool_runner on six episodes share its compiled pool on one xdist worker
+POOL_OF_SIX = pytest.mark.xdist_group("pool_of_six")
+
+
+@POOL_OF_SIX
 def test_pool_without_lockstep_gives_the_batched_loops_episodes(
     runner, pool_runner, train, evaluation, robot
 ):
@@ -869,6 +874,7 @@ def test_line_search_takes_the_whole_step_where_it_decreases_the_merit_else_the_
     assert float(u) == want and bool(accepted) == (want >= 0), (ms, m0, float(u))
 
 
+@POOL_OF_SIX
 def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runner, train, evaluation, robot):
     # Six Algorithm 1 episodes: five of the training scenario (one class) and one of the
     # evaluation scenario (a class of its own). The training rules are chosen to share:
@@ -1226,6 +1232,12 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
     # step) through the differentiable (scan) loop: d safeFun / d start-y by reverse mode
     # against a central difference (h = 1e-5; the loop is smooth there: the same horizons
     # and active sets on both sides). Tolerance 1e-4 relative covers the O(h²) error.
+    # The loop is the bench's and the tuner's (the scenario's one obstacle kind, the plain
+    # constraint, whose derivatives test_static_obstacle_kind_and_plain_constraints_give_
+    # the_general_derivatives checks against the general ones), and XLA compiles it at
+    # backend optimization level 0: the same program (JAX's reverse mode is what is
+    # tested), compiled in a fraction of the default level's time; the default's faster
+    # code would pay only over many calls (docs/measurements.md).
     st_ = batched.Static(
         10,
         4,
@@ -1236,6 +1248,8 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
         # reverse mode goes through the iterations: a static count ("fixed" μ schedule)
         jaxmpc.Options(n_max=4, iters=8, mu_strategy="fixed"),
         early_stop=False,
+        obstacle_kind="box",
+        plain_only=True,
     )
     p = jax.tree.map(
         jnp.asarray, batched.episode_params(train.with_start((2.0, 4.3, 0.3)), robot, 2, False, 1)
@@ -1246,7 +1260,7 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
         q = p._replace(start=p.start.at[1].set(y0))
         return batched.safe_fun(batched.episode(robot, st_, q), q, obj.c2, obj.c3)
 
-    vg = jax.jit(jax.value_and_grad(f))
+    vg = jax.jit(jax.value_and_grad(f), compiler_options={"xla_backend_optimization_level": 0})
     value, grad = vg(4.3)
     h = 1e-5  # the differences from the same program's values: one compilation
     fd = (vg(4.3 + h)[0] - vg(4.3 - h)[0]) / (2 * h)
