@@ -37,13 +37,16 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
   (:func:`vhmpc_jax.loop.pool.other_trials`).
 - ``width``: ``base`` runs the inertia correction in one lane in 8 of a pass's (as
   before 2026-12-21), ``new`` in one in :data:`vhmpc_jax.loop.pool.CORRECTION_SHARE`.
+- ``lanes``: ``base`` runs up to 128 lanes per device, ``new`` up to
+  :data:`vhmpc_jax.loop.pool.CPU_LANES_MAX` (64; at batch 2000 the pool's widths are
+  each device's 128 and 16 lanes against 64 and 8).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 
-The first seven change code (a context manager around ``base``'s tracing), the last two
+The first eight change code (a context manager around ``base``'s tracing), the last two
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -177,15 +180,26 @@ def two_corrections():
 
 
 @contextlib.contextmanager
-def wider_correction():
-    """Within: the pool's inertia correction in one lane in 8 (as before 2026-12-21), not
-    :data:`vhmpc_jax.loop.pool.CORRECTION_SHARE`."""
-    saved = pool.CORRECTION_SHARE
-    pool.CORRECTION_SHARE = 8
+def pool_constant(name: str, value):
+    """Within: :mod:`vhmpc_jax.loop.pool`'s module constant ``name`` set to ``value`` (read
+    when a pass is traced, or a runner's lanes chosen)."""
+    saved = getattr(pool, name)
+    setattr(pool, name, value)
     try:
         yield
     finally:
-        pool.CORRECTION_SHARE = saved
+        setattr(pool, name, saved)
+
+
+def wider_correction():
+    """Within: the pool's inertia correction in one lane in 8 (as before 2026-12-21), not
+    :data:`vhmpc_jax.loop.pool.CORRECTION_SHARE`."""
+    return pool_constant("CORRECTION_SHARE", 8)
+
+
+def wider_pools():
+    """Within: up to 128 lanes per device (:data:`vhmpc_jax.loop.pool.CPU_LANES_MAX`: 64)."""
+    return pool_constant("CPU_LANES_MAX", 128)
 
 
 def timed_run(runner, params, batch: int, name: str) -> dict:
@@ -258,6 +272,7 @@ VARIANTS = {
     "derivatives": separate_rk4_derivatives,
     "trials": every_trial_point,
     "width": wider_correction,
+    "lanes": wider_pools,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
@@ -284,13 +299,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--batch must be >= 1 and --order a list of base and new, got {args.batch}, {args.order!r}")
     robot, train, st = bench.training_setup([])
     params = bench.population_params(robot, train, bench.draw_population(args.batch, 0))
-    lanes = pool.default_lanes(args.batch, 1)
-    runners, first, traces = {}, {}, {}
+    runners, first, traces, lanes = {}, {}, {}, {}
     for name in ("base", "new"):
         # each runner traces (and compiles) at its first call, under its variant's code
         ctx, st_run = base_of(args.variant, st) if name == "base" else (contextlib.nullcontext(), st)
         with ctx:
-            runners[name] = pool.make_pool_runner(robot, st_run, lanes, share=True)
+            lanes[name] = pool.default_lanes(args.batch, 1)
+            runners[name] = pool.make_pool_runner(robot, st_run, lanes[name], share=True)
             t0 = time.perf_counter()
             traces[name] = jax.block_until_ready(runners[name](params, args.batch))
             first[name] = time.perf_counter() - t0
@@ -304,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         {
             "variant": args.variant,
             "batch": args.batch,
-            "lanes": list(lanes),
+            "lanes": {k: list(v) for k, v in lanes.items()},
             "first_call_s": first,
             "runs": runs,
             **summary,

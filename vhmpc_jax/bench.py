@@ -334,6 +334,9 @@ def _bench(args, overrides: dict) -> int:
             # passes each device's pool ran (the slowest device sets the wall time), and
             # its lanes' busy share over them at the widest width
             "pool_passes_per_device": ran["passes_per_device"],
+            # the iterations of the longest episode, one after another: no pool, however
+            # wide, runs it in fewer passes (its steps' solves follow each other)
+            "longest_episode_iterations": int(its.sum(axis=1).max()),
             "pool_busy_share_at_widest": ran["lane_passes"]
             / max(sum(ran["passes_per_device"]) * (lanes_used[b][0] // n_dev), 1),
             "share_runs_per_device": None
