@@ -16,7 +16,9 @@ while loop: the stage-wise scans, the inertia correction's recursions) or top-le
 each kernel belongs to, with how many of the loops XLA compiled as one call, and the share
 of the kernels that evaluate sin or cos is printed (docs/jax.md: XLA recomputed them
 inside fused stage Hessians). With ``--parts``, the interior-point iteration alone is
-timed too (the rest of a pass is the ends of control steps). With ``--inertia``, the
+timed too (the rest of a pass is the ends of control steps, at most: the iteration
+alone never ends a step, so its lanes stay in their first solves, converged after the
+first passes, and it leaves out the corrections and trial points of later iterations). With ``--inertia``, the
 passes are replayed and each counts its busy lanes whose Newton system is indefinite (the
 ones that need the inertia correction, which :func:`vhmpc_jax.loop.pool._advance_lanes`
 gathers into ``pool.correction_width`` lanes). With ``--trials``, likewise the busy lanes
@@ -376,11 +378,13 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
         if args.parts:
-            alone = per_pass(iterations_only(robot, st), p, lanes0, args.passes)[0]
+            alone, still = per_pass(iterations_only(robot, st), p, lanes0, args.passes)
             print(
                 f"  the interior-point iteration alone: {alone * 1e3:.3f} ms per pass; the ends of "
                 f"steps (solution, Algorithm 1, warm start, first iterate): {(best - alone) * 1e3:.3f} ms "
-                f"({(best - alone) / best:.0%})",
+                f"({(best - alone) / best:.0%}), at most: the iteration alone never ends a step, and "
+                f"{int(jnp.sum(still.it.done))} of its {L} lanes had converged by its last pass (a "
+                "converged lane needs no inertia correction and no further trial points)",
                 flush=True,
             )
         for flag, text, rounds, what in (
