@@ -198,11 +198,20 @@ def correction_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
     return in_turn(every, lambda w: jax.tree.map(lambda a: a[:w], system), widths)
 
 
+def ends_alone(robot, st):
+    """The ends of control steps alone (:func:`vhmpc_jax.loop.pool._end_step`), vmapped
+    over lanes and jitted: ``(p, lanes, solved) -> ...``."""
+    return jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
+
+
 def ends_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
     """:func:`in_turn` of the ends of control steps alone, vmapped over the first
     ``width`` lanes with every one ending."""
-    ends = jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
-    return in_turn(ends, lambda w: (*jax.tree.map(lambda a: a[:w], (p, lanes0)), jnp.ones(w, bool)), widths)
+    return in_turn(
+        ends_alone(robot, st),
+        lambda w: (*jax.tree.map(lambda a: a[:w], (p, lanes0)), jnp.ones(w, bool)),
+        widths,
+    )
 
 
 TRIVIAL = frozenset(
@@ -233,8 +242,9 @@ def kernel_counts(hlo: str) -> tuple[collections.Counter, list[str]]:
 def ends_kernels(robot, st, p, lanes0) -> str:
     """:func:`kernel_counts` of the ends of control steps alone, every lane ending, as a line."""
     L = lanes0.busy.shape[0]
-    ends = jax.jit(jax.vmap(lambda p, ln, s: pool._end_step(robot, st, p, ln, s)))
-    ops, trivial = kernel_counts(ends.lower(p, lanes0, jnp.ones(L, bool)).compile().as_text())
+    ops, trivial = kernel_counts(
+        ends_alone(robot, st).lower(p, lanes0, jnp.ones(L, bool)).compile().as_text()
+    )
     kinds = ", ".join(f"{k} {n}" for k, n in ops.most_common())
     return (
         f"  ends of steps alone in {L} lanes: {sum(ops.values())} kernels ({kinds}); "

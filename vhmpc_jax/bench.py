@@ -317,11 +317,12 @@ def _bench(args, overrides: dict) -> int:
         rates[b] = b / best
         mean_steps[b] = float(np.mean(np.asarray(trace.steps)))
         its, active = np.asarray(trace.iterations), np.asarray(trace.active)
+        per_episode = its.sum(axis=1)
         reached = np.asarray(trace.reached_goal)
         iters[b] = {
             "mean_per_solve": float(its[active].mean()),
             "p95_per_solve": float(np.percentile(its[active], 95)),
-            "member_per_episode_mean": float(its.sum(axis=1).mean()),
+            "member_per_episode_mean": float(per_episode.mean()),
             "timed_out_or_collided": int((~reached).sum()),
             # where the iterations go: the share run by the episodes without the goal, and
             # by solves that ended at the iteration budget
@@ -336,7 +337,7 @@ def _bench(args, overrides: dict) -> int:
             "pool_passes_per_device": ran["passes_per_device"],
             # the iterations of the longest episode, one after another: no pool, however
             # wide, runs it in fewer passes (its steps' solves follow each other)
-            "longest_episode_iterations": int(its.sum(axis=1).max()),
+            "longest_episode_iterations": int(per_episode.max()),
             "pool_busy_share_at_widest": ran["lane_passes"]
             / max(sum(ran["passes_per_device"]) * (lanes_used[b][0] // n_dev), 1),
             "share_runs_per_device": None
