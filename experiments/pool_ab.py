@@ -2,7 +2,8 @@
 (docs/jax.md).
 
     python -m experiments.pool_ab --variant products [--batch 2000]
-                                  [--order base,new,new,base,base,new] [--out DIR]
+                                  [--order base,new,new,base,base,new] [--ipopt-check K]
+                                  [--out DIR]
 
 The machines these figures come from change speed by up to 1.5x within the hour, and two
 bench runs one after the other differ by that much: a change of 10 % is not seen that
@@ -12,7 +13,10 @@ as it was before the change) and ``new`` (as it is), in ``--order``; each run's 
 time, episodes/s and work (interior-point iterations per episode, lane passes, passes
 per device) are printed and written to ``pool_ab.json`` under ``--out``, with the best
 and the mean of ``new`` over ``base``, and which fields of the two first calls' Traces
-are equal to the bit (``same_fields``; the largest difference of the others). Variants (``--variant``):
+are equal to the bit (``same_fields``; the largest difference of the others). With
+``--ipopt-check K`` (for a variant that changes outcomes) the IPOPT reference then runs
+the K episodes whose base and new paths part most, and each one's Hausdorff distance
+to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``):
 
 - ``products``: ``base`` multiplies the small matrices of the loops over the stages (the
   Riccati recursions, the LQ forward pass, the stage model's adjoint) with ``@`` (one dot
@@ -45,8 +49,10 @@ are equal to the bit (``same_fields``; the largest difference of the others). Va
   box's (as the bench's setup sets it).
 - ``plain``: ``base`` computes the CBF term's clearance at x_k, which γ = 1 multiplies by
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
+- ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
+  (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 
-The first eight change code (a context manager around ``base``'s tracing), the last two
+The first eight change code (a context manager around ``base``'s tracing), the last three
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -246,6 +252,54 @@ def same_trace(a, b) -> dict:
     return out
 
 
+def paths(trace) -> list[np.ndarray]:
+    """Each episode's recorded positions: every solve's state and the final state (as
+    :attr:`vhmpc_jax.loop.reference.Episode.points`)."""
+    x, act, xf = (np.asarray(a) for a in (trace.x, trace.active, trace.x_final))
+    return [np.concatenate([x[e][act[e], :2], xf[e][None, :2]]) for e in range(x.shape[0])]
+
+
+def ipopt_check(robot, train, pop, a, b, count: int) -> list[dict]:
+    """The IPOPT reference on the ``count`` episodes whose paths under Traces ``a`` (base)
+    and ``b`` (new) are farthest apart (Hausdorff over 1 cm): each one's Hausdorff distance
+    to IPOPT's path under both, and the outcomes (printed)."""
+    from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
+    from vhmpc_jax.metrics import hausdorff
+
+    pa, pb = paths(a), paths(b)
+    apart = np.array([hausdorff(p, q) for p, q in zip(pa, pb, strict=True)])
+    order = [int(e) for e in np.argsort(-apart) if apart[e] > 0.01][:count]
+    print(f"{int((apart > 0.01).sum())} episodes whose base and new paths part by more than 1 cm", flush=True)
+    rows = []
+    for e in order:
+        th, big = pop[e]
+        ep = run_episode(train, robot.with_rule(float(th), int(big)), ControllerSpec(None))
+        row = {
+            "episode": e,
+            "threshold_m": float(th),
+            "large_horizon": int(big),
+            "base_vs_new_m": float(apart[e]),
+            "base_vs_ipopt_m": hausdorff(pa[e], ep.points),
+            "new_vs_ipopt_m": hausdorff(pb[e], ep.points),
+            "ipopt_reached_goal": bool(ep.reached_goal),
+            "base_reached_goal": bool(np.asarray(a.reached_goal)[e]),
+            "new_reached_goal": bool(np.asarray(b.reached_goal)[e]),
+            "base_infeasible_solves": int(np.asarray(a.infeasible)[e].sum()),
+            "new_infeasible_solves": int(np.asarray(b.infeasible)[e].sum()),
+        }
+        rows.append(row)
+        print(
+            f"  episode {e} (threshold {th:.3f} m, largeHorizon {int(big)}): base and new "
+            f"{100 * row['base_vs_new_m']:.2f} cm apart; from IPOPT's path base "
+            f"{100 * row['base_vs_ipopt_m']:.2f} cm, new {100 * row['new_vs_ipopt_m']:.2f} cm; "
+            f"goal IPOPT {row['ipopt_reached_goal']}, base {row['base_reached_goal']}, "
+            f"new {row['new_reached_goal']}; infeasible solves base "
+            f"{row['base_infeasible_solves']}, new {row['new_infeasible_solves']}",
+            flush=True,
+        )
+    return rows
+
+
 def compare(runs: list[dict]) -> dict:
     """The best and the mean wall time of the ``new`` runs over the ``base`` runs (printed;
     empty where either is missing)."""
@@ -277,6 +331,7 @@ VARIANTS = {
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
     "plain": lambda st: st._replace(plain_only=False),
+    "grown": lambda st: st._replace(solver=st.solver._replace(mu0_grown=None)),
 }
 
 
@@ -292,13 +347,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", choices=sorted(VARIANTS | STATIC_VARIANTS), required=True)
     ap.add_argument("--batch", type=int, default=2000)
     ap.add_argument("--order", default="base,new,new,base,base,new", help="comma-separated runs: base or new")
+    ap.add_argument(
+        "--ipopt-check",
+        type=int,
+        default=0,
+        metavar="K",
+        help="run the IPOPT reference on the K episodes whose base and new paths part most",
+    )
     ap.add_argument("--out", default="runs/pool_ab")
     args = ap.parse_args(argv)
     order = args.order.split(",")
     if args.batch < 1 or set(order) - {"base", "new"}:
         ap.error(f"--batch must be >= 1 and --order a list of base and new, got {args.batch}, {args.order!r}")
     robot, train, st = bench.training_setup([])
-    params = bench.population_params(robot, train, bench.draw_population(args.batch, 0))
+    pop = bench.draw_population(args.batch, 0)
+    params = bench.population_params(robot, train, pop)
     runners, first, traces, lanes = {}, {}, {}, {}
     for name in ("base", "new"):
         # each runner traces (and compiles) at its first call, under its variant's code
@@ -313,6 +376,11 @@ def main(argv: list[str] | None = None) -> int:
     same = same_trace(traces["base"], traces["new"])
     runs = [timed_run(runners[name], params, args.batch, name) for name in order]
     summary = compare(runs)
+    checked = (
+        ipopt_check(robot, train, pop, traces["base"], traces["new"], args.ipopt_check)
+        if args.ipopt_check
+        else []
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(
@@ -324,6 +392,7 @@ def main(argv: list[str] | None = None) -> int:
             "runs": runs,
             **summary,
             **same,
+            "ipopt_check": checked,
             "machine": describe(),
         },
         out / "pool_ab.json",

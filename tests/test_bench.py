@@ -17,6 +17,9 @@ def test_solver_options_are_parsed_as_their_fields_types():
     assert got == {"warm_box_duals": False, "iters": 12, "tol": 1e-6, "mu0_warm": 1e-4, "alphas": (1.0, 0.5)}
     want = {"mu_strategy": "fixed", "mu0_warm": None, "inertia_test": "floor"}
     assert solver_options(["mu_strategy=fixed", "mu0_warm=none", "inertia_test=floor"]) == want
+    # a field whose default is a number but which may be None (Options.mu0_grown) takes both
+    assert solver_options(["mu0_grown=none"]) == {"mu0_grown": None}
+    assert solver_options(["mu0_grown=2"]) == {"mu0_grown": 2.0}
     # a tuple of ints stays ints (first_definite's group sizes index arrays)
     groups = solver_options(["inertia_groups=36,16"])["inertia_groups"]
     assert groups == (36, 16) and all(type(g) is int for g in groups)

@@ -1266,3 +1266,48 @@ def test_closed_loop_safe_fun_gradient_matches_finite_differences(train, robot):
     fd = (vg(4.3 + h)[0] - vg(4.3 - h)[0]) / (2 * h)
     assert np.isfinite(float(grad)) and float(value) > 0
     assert float(grad) == pytest.approx(float(fd), rel=1e-4)
+
+
+_GROWN_STARTS: dict = {}
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(2, N_MAX),
+    warm=st.booleans(),
+    grown=st.booleans(),
+    mu_grown=st.sampled_from([None, 0.05, 0.3, 2.0]),
+)
+def test_a_lengthened_horizons_solve_starts_from_mu0_grown_and_only_it(
+    train, robot, seed, n, warm, grown, mu_grown
+):
+    # Options.mu0_grown: the solve after Algorithm 1 lengthens the horizon (a warm start
+    # whose grown stages are at rest) starts its barrier from mu0_grown; every other
+    # solve, and every solve with mu0_grown=None, from the warm or cold μ as before. The
+    # controls and slacks of the first iterate do not depend on it; each dual starts
+    # from at least μ/s.
+    rng = np.random.default_rng(seed)
+    w = batched.weights(robot, 1.0)
+    obs = _obs(train)
+    x0 = jnp.asarray([rng.uniform(0, 3), rng.uniform(2, 4), rng.uniform(-np.pi, np.pi)])
+    goal = jnp.asarray(train.goal)
+    U = jnp.asarray(rng.uniform(-1.5, 1.5, (N_MAX, 2)))
+    Z = jnp.asarray(rng.uniform(0, 5, (N_MAX, CAP)))
+    if mu_grown not in _GROWN_STARTS:
+        opt = jaxmpc.Options(mu0_grown=mu_grown)
+
+        def start(x0, n, U, Z, warm, grown, opt=opt):
+            pb = jaxmpc._Problem(w, obs, x0, goal, n, opt, N_MAX)
+            return jaxmpc._start(pb, U, Z, warm, None, grown), jaxmpc._start(pb, U, Z, warm)
+
+        _GROWN_STARTS[mu_grown] = jax.jit(start)
+    got, plain = _GROWN_STARTS[mu_grown](x0, jnp.asarray(n), U, Z, jnp.asarray(warm), jnp.asarray(grown))
+    opt = jaxmpc.Options()
+    expected = mu_grown if (warm and grown and mu_grown is not None) else opt.mu0
+    assert float(got.mu) == pytest.approx(expected, rel=1e-12)
+    assert float(plain.mu) == pytest.approx(opt.mu0, rel=1e-12)
+    assert np.array_equal(np.asarray(got.u), np.asarray(plain.u))
+    assert np.array_equal(np.asarray(got.s), np.asarray(plain.s))
+    want_z = np.maximum(np.asarray(plain.z), expected / np.asarray(plain.s))
+    assert np.allclose(np.asarray(got.z), want_z, rtol=1e-12, atol=0.0)

@@ -52,7 +52,8 @@ PAPER_EVALUATIONS = 10_050
 
 def solver_options(items: list[str]) -> dict:
     """``KEY=VALUE`` strings as :class:`jaxmpc.Options` fields, each value parsed as its
-    field's default type (booleans: true/false); a ValueError names a bad item."""
+    field's default type (booleans: true/false; ``none`` for a field that may be None); a
+    ValueError names a bad item."""
     defaults = jaxmpc.Options()._asdict()
     out = {}
     for item in items:
@@ -69,7 +70,7 @@ def solver_options(items: list[str]) -> dict:
             elif kind is tuple:  # of the default's element type (alphas: floats, inertia_groups: ints)
                 elem = type(defaults[key][0]) if defaults[key] else float
                 value = tuple(elem(v) for v in text.split(","))
-            elif defaults[key] is None:
+            elif defaults[key] is None or "None" in str(jaxmpc.Options.__annotations__[key]):
                 value = None if text.lower() == "none" else float(text)
             else:
                 value = kind(text)

@@ -374,6 +374,12 @@ class Loop:
         )
         return new, rec
 
+    @staticmethod
+    def grown(c: Carry, q: StepProblem):
+        """Whether Algorithm 1 (or the policy) has lengthened the horizon since the previous
+        solve (the solver's ``grown``: Options.mu0_grown)."""
+        return c.has_prev & (q.n > c.n_prev)
+
     def box_duals(self, q: StepProblem):
         """The box multipliers the solve starts from (None, restarted: Options.warm_box_duals off)."""
         return q.lam_box_g if self.st.solver.warm_box_duals else None
@@ -392,6 +398,7 @@ class Loop:
             self.st.solver,
             warm=c.has_prev,
             zb0=self.box_duals(q),
+            grown=self.grown(c, q),
         )
         return self.finish(c, q, sol)
 

@@ -109,7 +109,7 @@ def _start(robot: RobotConfig, st: Static, p: EpisodeParams, ep, c: Carry | None
     loop = Loop(robot, st, p)
     c = loop.init() if c is None else c
     q = loop.prepare(c)
-    it = jaxmpc._start(_problem(loop, c, q), q.Ug, q.lam_g, c.has_prev, loop.box_duals(q))
+    it = jaxmpc._start(_problem(loop, c, q), q.Ug, q.lam_g, c.has_prev, loop.box_duals(q), loop.grown(c, q))
     return Lane(c, q, it, jnp.asarray(0), jnp.asarray(True), jnp.asarray(ep, jnp.int32))
 
 
@@ -254,7 +254,9 @@ def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solv
     capped = lane.q.solve_now & (c_a.steps >= st.steps)
     over = lane.busy & moves & (capped | ~q_b.solve_now)
     final = jax.tree.map(lambda a, b: jnp.where(capped, a, b), c_a, c_end)
-    it_b = jaxmpc._start(_problem(loop, c_a, q_b), q_b.Ug, q_b.lam_g, c_a.has_prev, loop.box_duals(q_b))
+    it_b = jaxmpc._start(
+        _problem(loop, c_a, q_b), q_b.Ug, q_b.lam_g, c_a.has_prev, loop.box_duals(q_b), loop.grown(c_a, q_b)
+    )
 
     def pick(new, old):
         return jax.tree.map(lambda a, b: jnp.where(moves, a, b), new, old)

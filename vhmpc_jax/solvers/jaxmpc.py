@@ -552,6 +552,12 @@ class Options(NamedTuple):
     # μ to start from when the solve is warm-started from the previous step's plan and
     # multipliers (None: mu0 as from a cold start). IPOPT's own start here is mu_init = 1e-4.
     mu0_warm: float | None = None
+    # μ to start from when Algorithm 1 has lengthened the horizon since the previous step
+    # (solve's ``grown``; None: as any warm start). The grown stages start at rest, far
+    # from their solution, and a small μ lets the input box's barrier cut the first
+    # Newton steps to a fraction of a per cent (docs/jax.md, "Multiple shooting on the
+    # lengthened-horizon solves").
+    mu0_grown: float | None = 0.3
     mu_factor: float = 0.5
     mu_min: float = 1e-9
     slack0: float = 1e-3  # a violated constraint starts from this slack
@@ -629,7 +635,17 @@ class Options(NamedTuple):
 
 
 def solve(
-    w: Weights, obs: Obstacles, x0, goal, n, U0, z0, opt: Options | None = None, warm=False, zb0=None
+    w: Weights,
+    obs: Obstacles,
+    x0,
+    goal,
+    n,
+    U0,
+    z0,
+    opt: Options | None = None,
+    warm=False,
+    zb0=None,
+    grown=False,
 ) -> Solution:
     """Primal-dual interior point on the single-shooting problem (IPOPT's method, condensed).
 
@@ -641,7 +657,8 @@ def solve(
     ``z0`` (N, C) warm-starts the obstacle duals, ``zb0`` (N, 4) (a previous
     :attr:`Solution.lam_box`, shifted as ``z0``) the input box's where U0 keeps clear of
     every obstacle; each dual starts from at least μ/s. Without ``zb0`` (or where U0 enters
-    an obstacle) the box duals start from μ/s.
+    an obstacle) the box duals start from μ/s. ``grown``: the horizon is longer than the
+    previous step's (μ starts from :attr:`Options.mu0_grown` where that is set).
     """
     opt = opt or Options()
     N = U0.shape[0]
@@ -649,7 +666,9 @@ def solve(
     if opt.differentiable:
         # the iterations see constants only: no tangents through the loop
         nodiff = jax.tree.map(jax.lax.stop_gradient, (w, obs, x0, goal, n, U0, z0, zb0))
-        u, s, z, mu, its = _iterate(_Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm, nodiff[7])
+        u, s, z, mu, its = _iterate(
+            _Problem(*nodiff[:5], opt, N), nodiff[5], nodiff[6], warm, nodiff[7], grown
+        )
         du = pb.newton(u, s, z, mu, plain=True)[2]
         # over the stages in use: a padded stage's control has no cost, a near-singular
         # block (only the bounds' barrier) and no effect on the plan's first control
@@ -658,7 +677,7 @@ def solve(
         # the value of u, the derivative of the step (none where the iterations stalled)
         u = u + jnp.where(residual < opt.diff_tol, du - jax.lax.stop_gradient(du), 0.0)
     else:
-        u, s, z, mu, its = _iterate(pb, U0, z0, warm, zb0)
+        u, s, z, mu, its = _iterate(pb, U0, z0, warm, zb0, grown)
         residual = jnp.zeros((), u.dtype)
     return _solution(pb, u, z, its, residual)
 
@@ -922,8 +941,8 @@ def extended(full: _State, part: _State, N: int, Nk: int) -> _State:
     )
 
 
-def _start(pb: _Problem, U0, z0, warm, zb0=None) -> _State:
-    """The first iterate from the warm start (U0, z0, zb0: see :func:`solve`)."""
+def _start(pb: _Problem, U0, z0, warm, zb0=None, grown=False) -> _State:
+    """The first iterate from the warm start (U0, z0, zb0, grown: see :func:`solve`)."""
     opt, N = pb.opt, pb.N
     u = jnp.clip(U0.reshape(-1), pb.lo, pb.hi)
     g = pb.g(u)
@@ -938,6 +957,8 @@ def _start(pb: _Problem, U0, z0, warm, zb0=None) -> _State:
         zb = jnp.where(clear, jnp.concatenate([zb0[:, :2].reshape(-1), zb0[:, 2:].reshape(-1)]), 0.0)
     z = jnp.concatenate([zc, zb])
     mu = jnp.where(warm, opt.mu0 if opt.mu0_warm is None else opt.mu0_warm, opt.mu0).astype(u.dtype)
+    if opt.mu0_grown is not None:
+        mu = jnp.where(warm & grown, jnp.asarray(opt.mu0_grown, u.dtype), mu)
     z = jnp.maximum(z, mu / s)
     return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False))
 
@@ -1085,11 +1106,11 @@ def _chosen(pb: _Problem, st: _State, lin: Linearized, tr: Trial, us, ss, ms):
     return new, (alpha * tr.a_s, keep & ~done)
 
 
-def _iterate(pb: _Problem, U0, z0, warm, zb0=None):
-    """The interior-point iterations from the warm start (U0, z0, zb0): the final
+def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
+    """The interior-point iterations from the warm start (U0, z0, zb0, grown): the final
     (u, s, z, μ) and the number of iterations."""
     opt = pb.opt
-    st0 = _start(pb, U0, z0, warm, zb0)
+    st0 = _start(pb, U0, z0, warm, zb0, grown)
     if opt.mu_strategy == "fixed":
         st = jax.lax.fori_loop(0, opt.iters, lambda i, st: _iteration(pb, st)[0], st0)
         its = jnp.asarray(opt.iters)
