@@ -158,8 +158,9 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         gv, hv = g(v), h(v)
         return f(v) - mu * jnp.sum(jnp.log(s)) + nu * (jnp.sum(jnp.abs(gv - s)) + jnp.sum(jnp.abs(hv))), gv
 
-    def iteration(st: MSState):
-        v, s, z, y, mu, nu, _ = st
+    def newton(st: MSState):
+        """The iteration's model, end test, μ and Newton step at ``st``."""
+        v, s, z, y, mu = st.v, st.s, st.z, st.y, st.mu
         gv, hv = g(v), h(v)
         Jg, Jh = jax.jacfwd(g)(v), jax.jacfwd(h)(v)
         gf = jax.grad(f)(v)
@@ -183,6 +184,11 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         K = jnp.block([[H, Jh.T], [Jh, jnp.zeros((nx, nx), v.dtype)]])
         sol = jnp.linalg.solve(K, jnp.concatenate([-gf + Jg.T @ r, -hv]))
         dv, y_new = sol[:nv], -sol[nv:]
+        return gv, hv, Jg, gf, done, mu, sig, r, K, dv, y_new, shift, gl
+
+    def iteration(st: MSState):
+        v, s, z, y, _, nu, _ = st
+        gv, hv, Jg, gf, done, mu, sig, r, K, dv, y_new, shift, gl = newton(st)
         ds = Jg @ dv + (gv - s)
         dz = mu / s - z - sig * ds
         dphi = gf @ dv - mu * jnp.sum(ds / s)
@@ -241,7 +247,14 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         return jax.tree.map(lambda a, b: jnp.where(done, a, b), st._replace(done=done), new), info
 
     st0 = MSState(v0, s0, z0, adjoint(v0, z0), mu0, jnp.asarray(opt.nu, v0.dtype), jnp.asarray(False))
+    iteration.newton = newton
     return st0, iteration
+
+
+def ms_first_step(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options):
+    """The Newton step (Δx_1..Δx_N, Δu) of :func:`solve_ms`'s first iteration."""
+    st0, iteration = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
+    return iteration.newton(st0)[9]
 
 
 def sample(robot, train, pop, kept: int, seed: int = 0) -> list[dict]:
