@@ -1046,13 +1046,7 @@ def test_an_iterates_first_stages_are_the_shorter_problems_iterate(train, robot,
     # arithmetic on fewer rows), and putting it back (extended) must return the N-stage
     # iterate bit for bit. Drawn: the warm start, its duals, the horizon, the class.
     nk = min(N_MAX, n + extra)
-    rng = np.random.default_rng(seed)
-    w = batched.weights(robot, 1.0)
-    obs = _obs(train)
-    x0 = jnp.asarray([rng.uniform(0, 3), rng.uniform(2, 4), rng.uniform(-np.pi, np.pi)])
-    goal = jnp.asarray(train.goal)
-    U = jnp.asarray(rng.uniform(-1.5, 1.5, (N_MAX, 2)))
-    Z = jnp.asarray(rng.uniform(0, 5, (N_MAX, CAP)))
+    w, obs, x0, goal, U, Z = _drawn_start(train, robot, seed)
     opt = jaxmpc.Options()
     full = _START(w, obs, x0, goal, n, U, Z, warm, opt, N_MAX)
     short = _START(w, obs, x0, goal, n, U[:nk], Z[:nk], warm, opt._replace(n_max=nk), nk)
@@ -1065,6 +1059,15 @@ def test_an_iterates_first_stages_are_the_shorter_problems_iterate(train, robot,
 
 
 _STARTS: dict = {}
+
+
+def _drawn_start(train, robot, seed):
+    """A drawn warm start on the training scenario: (weights, obstacles, x0, goal, U, duals)."""
+    rng = np.random.default_rng(seed)
+    x0 = jnp.asarray([rng.uniform(0, 3), rng.uniform(2, 4), rng.uniform(-np.pi, np.pi)])
+    U = jnp.asarray(rng.uniform(-1.5, 1.5, (N_MAX, 2)))
+    Z = jnp.asarray(rng.uniform(0, 5, (N_MAX, CAP)))
+    return batched.weights(robot, 1.0), _obs(train), x0, jnp.asarray(train.goal), U, Z
 
 
 def _START(w, obs, x0, goal, n, U, Z, warm, opt, N):
@@ -1287,13 +1290,7 @@ def test_a_lengthened_horizons_solve_starts_from_mu0_grown_and_only_it(
     # solve, and every solve with mu0_grown=None, from the warm or cold μ as before. The
     # controls and slacks of the first iterate do not depend on it; each dual starts
     # from at least μ/s.
-    rng = np.random.default_rng(seed)
-    w = batched.weights(robot, 1.0)
-    obs = _obs(train)
-    x0 = jnp.asarray([rng.uniform(0, 3), rng.uniform(2, 4), rng.uniform(-np.pi, np.pi)])
-    goal = jnp.asarray(train.goal)
-    U = jnp.asarray(rng.uniform(-1.5, 1.5, (N_MAX, 2)))
-    Z = jnp.asarray(rng.uniform(0, 5, (N_MAX, CAP)))
+    w, obs, x0, goal, U, Z = _drawn_start(train, robot, seed)
     if mu_grown not in _GROWN_STARTS:
         opt = jaxmpc.Options(mu0_grown=mu_grown)
 
