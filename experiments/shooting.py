@@ -1,5 +1,5 @@
 """Single against multiple shooting on the solves that take the iterations (docs/jax.md,
-"Multiple shooting on the lengthened-horizon solves").
+"The lengthened-horizon solves: shooting and the first μ").
 
     python -m experiments.shooting [--individuals 60] [--kept 200] [--out DIR]
 

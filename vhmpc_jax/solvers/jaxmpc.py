@@ -554,9 +554,10 @@ class Options(NamedTuple):
     mu0_warm: float | None = None
     # μ to start from when Algorithm 1 has lengthened the horizon since the previous step
     # (solve's ``grown``; None: as any warm start). The grown stages start at rest, far
-    # from their solution, and a small μ lets the input box's barrier cut the first
-    # Newton steps to a fraction of a per cent (docs/jax.md, "Multiple shooting on the
-    # lengthened-horizon solves").
+    # from their solution; from μ = 1e-2 the fraction to the boundary of the input box
+    # cut the first Newton steps to a fraction of a per cent, and those solves took about
+    # 40 iterations; from 0.3 about 32, and the closed loops keep closer to IPOPT's
+    # (docs/jax.md, "The lengthened-horizon solves"; 1.0 parted the real-world loop).
     mu0_grown: float | None = 0.3
     mu_factor: float = 0.5
     mu_min: float = 1e-9
