@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,6 +27,28 @@ EVAL_SPECS = (
     ControllerSpec(20),
     ControllerSpec(None),
 )
+
+
+@contextlib.contextmanager
+def recorded_ipopt_solves():
+    """Within: every :meth:`vhmpc_jax.solvers.ipopt.IpoptMPC.solve` call appends
+    ``{"x0", "goal", "guess", "res"}`` (its start, goal, warm start and result) to the list
+    this yields; the method is restored on the way out."""
+    from vhmpc_jax.solvers import ipopt
+
+    record: list[dict] = []
+    solve = ipopt.IpoptMPC.solve
+
+    def recording(self, x0, goal, guess, retry=False):
+        res = solve(self, x0, goal, guess, retry)
+        record.append({"x0": np.array(x0), "goal": np.array(goal), "guess": guess, "res": res})
+        return res
+
+    ipopt.IpoptMPC.solve = recording
+    try:
+        yield record
+    finally:
+        ipopt.IpoptMPC.solve = solve
 
 
 def parser(description: str, default_out: str) -> argparse.ArgumentParser:

@@ -140,27 +140,18 @@ def shares(trace, budget: int) -> dict:
 
 def ipopt_iterations(robot, train, pop, trace, count: int) -> list[dict]:
     """IPOPT's iterations per solve on ``count`` individuals without the goal (part 3)."""
-    from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
-    from vhmpc_jax.solvers import ipopt
-
-    record: list = []
-    solve = ipopt.IpoptMPC.solve
-
-    def recording(self, x0, goal, guess, retry=False):
-        res = solve(self, x0, goal, guess, retry)
-        record.append((guess.horizon, res.iterations))
-        return res
+    from experiments.common import recorded_ipopt_solves  # CasADi
+    from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 
     out = []
     bad = np.where(~np.asarray(trace.reached_goal))[0][:count]
-    ipopt.IpoptMPC.solve = recording
-    try:
+    with recorded_ipopt_solves() as record:
         for e in bad:
             record.clear()
             th, big = pop[e]
             ep = run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
-            hi = np.array([r[0] for r in record])
-            ii = np.array([r[1] for r in record])
+            hi = np.array([r["guess"].horizon for r in record])
+            ii = np.array([r["res"].iterations for r in record])
             act = np.asarray(trace.active[e])
             jh, ji = np.asarray(trace.horizon[e])[act], np.asarray(trace.iterations[e])[act]
             row = {
@@ -181,8 +172,6 @@ def ipopt_iterations(robot, train, pop, trace, count: int) -> list[dict]:
                 f"at N = 2: IPOPT {row['ipopt_mean_at_2']:.1f}, JAX {row['jax_mean_at_2']:.1f}",
                 flush=True,
             )
-    finally:
-        ipopt.IpoptMPC.solve = solve
     return out
 
 

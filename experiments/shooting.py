@@ -63,6 +63,32 @@ from vhmpc_jax.solvers import jaxmpc
 CAPACITY = 1
 
 
+class MSStep(NamedTuple):
+    """An iteration's model at its iterate, its end test, μ and Newton step."""
+
+    gv: jax.Array  # g(v)
+    hv: jax.Array  # h(v)
+    Jg: jax.Array
+    gf: jax.Array  # ∇f(v)
+    done: jax.Array  # E_0 ≤ tol
+    mu: jax.Array  # the monotone rule's μ
+    K: jax.Array  # the KKT matrix, shifted
+    rhs: jax.Array  # the first block of its right-hand side
+    dv: jax.Array  # the Newton step (Δx_1..Δx_N, Δu)
+    y_new: jax.Array  # the dynamics' multipliers after the whole step
+
+
+def fraction_to_boundary(x, dx, tau):
+    """The largest step length in [0, 1] keeping x + α·dx ≥ (1 − τ)·x (x > 0)."""
+    return jnp.clip(jnp.min(jnp.where(dx < 0, -tau * x / jnp.where(dx < 0, dx, -1.0), 1.0)), 0.0, 1.0)
+
+
+def pad_rows(a, length, fill_last=True):
+    """``a``'s rows padded to ``length`` with copies of its last row, or with zeros."""
+    k = length - len(a)
+    return np.vstack([a, np.repeat(a[-1:], k, 0) if fill_last else np.zeros((k, a.shape[1]))])
+
+
 class MSState(NamedTuple):
     v: jax.Array  # (3N + 2N,) states x_1..x_N, then controls u_0..u_{N-1}
     s: jax.Array
@@ -105,26 +131,19 @@ def ms_functions(w, obs, x0, goal, n, N):
 def solve_ms(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options):
     """The multiple-shooting interior point (module docstring): (X, U, iterations, done)."""
     N = U0.shape[0]
-    st0, iteration = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
+    st0, _, iteration = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
     its, st = jax.lax.while_loop(
         lambda c: (c[0] < opt.iters) & ~c[1].done,
-        lambda c: (c[0] + 1, iteration(c[1])[0]),
+        lambda c: (c[0] + 1, iteration(c[1])),
         (jnp.asarray(0), st0),
     )
     X = jnp.concatenate([x0[None], st.v[: 3 * N].reshape(N, 3)])
     return X, st.v[3 * N :].reshape(N, 2), its, st.done
 
 
-def ms_history(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options):
-    """Every iteration's (E_0, μ, step length taken, accepted, ν, shift) over the budget."""
-    st0, iteration = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
-    return jax.lax.scan(lambda st, _: iteration(st), st0, None, length=opt.iters)[1]
-
-
-def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = True):
-    """The first iterate and the iteration (state → (state, its figures)) of :func:`solve_ms`
-    (``soc``: with the second-order correction)."""
-    opt_soc = soc
+def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options):
+    """:func:`solve_ms`'s first iterate, its Newton step (state → :class:`MSStep`) and its
+    iteration (state → state)."""
     N = U0.shape[0]
     nx, nv = 3 * N, 5 * N
     f, g, h = ms_functions(w, obs, x0, goal, n, N)
@@ -155,11 +174,10 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         )
 
     def merit(v, s, mu, nu):
-        gv, hv = g(v), h(v)
-        return f(v) - mu * jnp.sum(jnp.log(s)) + nu * (jnp.sum(jnp.abs(gv - s)) + jnp.sum(jnp.abs(hv))), gv
+        residual = jnp.sum(jnp.abs(g(v) - s)) + jnp.sum(jnp.abs(h(v)))
+        return f(v) - mu * jnp.sum(jnp.log(s)) + nu * residual
 
-    def newton(st: MSState):
-        """The iteration's model, end test, μ and Newton step at ``st``."""
+    def newton(st: MSState) -> MSStep:
         v, s, z, y, mu = st.v, st.s, st.z, st.y, st.mu
         gv, hv = g(v), h(v)
         Jg, Jh = jax.jacfwd(g)(v), jax.jacfwd(h)(v)
@@ -180,15 +198,15 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         lmin = jnp.linalg.eigvalsh(Z.T @ H @ Z)[0]
         shift = jnp.where(lmin <= 0.0, opt.reg_indefinite - lmin, 0.0)
         H = H + jnp.diag(jnp.concatenate([jnp.zeros(nx, v.dtype), jnp.full(nv - nx, shift)]))
-        r = mu / s - sig * (gv - s)
+        rhs = -gf + Jg.T @ (mu / s - sig * (gv - s))
         K = jnp.block([[H, Jh.T], [Jh, jnp.zeros((nx, nx), v.dtype)]])
-        sol = jnp.linalg.solve(K, jnp.concatenate([-gf + Jg.T @ r, -hv]))
-        dv, y_new = sol[:nv], -sol[nv:]
-        return gv, hv, Jg, gf, done, mu, sig, r, K, dv, y_new, shift, gl
+        sol = jnp.linalg.solve(K, jnp.concatenate([rhs, -hv]))
+        return MSStep(gv, hv, Jg, gf, done, mu, K, rhs, sol[:nv], -sol[nv:])
 
-    def iteration(st: MSState):
+    def iteration(st: MSState) -> MSState:
         v, s, z, y, _, nu, _ = st
-        gv, hv, Jg, gf, done, mu, sig, r, K, dv, y_new, shift, gl = newton(st)
+        gv, hv, Jg, gf, done, mu, K, rhs, dv, y_new = newton(st)
+        sig = z / s
         ds = Jg @ dv + (gv - s)
         dz = mu / s - z - sig * ds
         dphi = gf @ dv - mu * jnp.sum(ds / s)
@@ -200,9 +218,8 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
                 opt.nu_dual * jnp.maximum(jnp.max(z), jnp.max(jnp.abs(y_new))), jnp.minimum(need, opt.nu_max)
             ),
         )
-        a_s = jnp.clip(jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0)), 0.0, 1.0)
-        a_z = jnp.clip(jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0)), 0.0, 1.0)
-        m0 = merit(v, s, mu, nu)[0]
+        a_s, a_z = fraction_to_boundary(s, ds, opt.tau), fraction_to_boundary(z, dz, opt.tau)
+        m0 = merit(v, s, mu, nu)
         alphas = jnp.asarray(opt.alphas, v.dtype)
 
         def trial(alpha):
@@ -210,7 +227,7 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
             vn = v + a * dv
             gn = g(vn)
             sn = jnp.maximum(s + a * ds, gn)
-            m = merit(vn, sn, mu, nu)[0]
+            m = merit(vn, sn, mu, nu)
             return vn, sn, jnp.where(jnp.isfinite(m), m, jnp.inf)
 
         vs, ss, ms = jax.vmap(trial)(alphas)
@@ -220,16 +237,14 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
         # defects grow to second order (the Maratos effect), which single shooting,
         # feasible throughout, does not meet
         c_soc = a_s * hv + h(v + a_s * dv)
-        sol2 = jnp.linalg.solve(K, jnp.concatenate([-gf + Jg.T @ r, -c_soc]))
+        sol2 = jnp.linalg.solve(K, jnp.concatenate([rhs, -c_soc]))
         d2, y2 = sol2[:nv], -sol2[nv:]
         ds2 = Jg @ d2 + (gv - s)
-        a2 = jnp.clip(
-            jnp.min(jnp.where(ds2 < 0, -opt.tau * s / jnp.where(ds2 < 0, ds2, -1.0), 1.0)), 0.0, 1.0
-        )
+        a2 = fraction_to_boundary(s, ds2, opt.tau)
         v2 = v + a2 * d2
         s2 = jnp.maximum(s + a2 * ds2, g(v2))
-        m2 = merit(v2, s2, mu, nu)[0]
-        m2 = jnp.where(jnp.isfinite(m2) & opt_soc, m2, jnp.inf)
+        m2 = merit(v2, s2, mu, nu)
+        m2 = jnp.where(jnp.isfinite(m2), m2, jnp.inf)
         b = jnp.where(ms[0] < m0, 0, jnp.argmin(ms))
         use_soc = (ms[0] >= m0) & (m2 < m0)
         keep = (ms[b] < m0) | use_soc
@@ -243,37 +258,26 @@ def ms_iteration(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options, soc: bool = T
             nu,
             done | (~keep & (mu <= opt.mu_min)),
         )
-        info = (kkt_error(gl, gv, hv, s, z, y, 0.0), mu, alpha * a_s, keep, nu, shift)
-        return jax.tree.map(lambda a, b: jnp.where(done, a, b), st._replace(done=done), new), info
+        return jax.tree.map(lambda a, b: jnp.where(done, a, b), st._replace(done=done), new)
 
     st0 = MSState(v0, s0, z0, adjoint(v0, z0), mu0, jnp.asarray(opt.nu, v0.dtype), jnp.asarray(False))
-    iteration.newton = newton
-    return st0, iteration
+    return st0, newton, iteration
 
 
 def ms_first_step(w, obs, x0, goal, n, X0, U0, opt: jaxmpc.Options):
     """The Newton step (Δx_1..Δx_N, Δu) of :func:`solve_ms`'s first iteration."""
-    st0, iteration = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
-    return iteration.newton(st0)[9]
+    st0, newton, _ = ms_iteration(w, obs, x0, goal, n, X0, U0, opt)
+    return newton(st0).dv
 
 
 def sample(robot, train, pop, kept: int, seed: int = 0) -> list[dict]:
     """The IPOPT reference loop over ``pop``: every lengthened-horizon solve and ``kept``
     of the others, with (start, warm start, previous horizon, IPOPT's plan and iterations)."""
-    from vhmpc_jax.loop.reference import ControllerSpec, run_episode  # CasADi
-    from vhmpc_jax.solvers import ipopt
-
-    record: list = []
-    solve = ipopt.IpoptMPC.solve
-
-    def recording(self, x0, goal, guess, retry=False):
-        res = solve(self, x0, goal, guess, retry)
-        record.append({"x0": np.array(x0), "goal": np.array(goal), "guess": guess, "res": res})
-        return res
+    from experiments.common import recorded_ipopt_solves  # CasADi
+    from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 
     lengthened, others = [], []
-    ipopt.IpoptMPC.solve = recording
-    try:
+    with recorded_ipopt_solves() as record:
         for e, (th, big) in enumerate(pop):
             record.clear()
             ep = run_episode(train, robot.with_rule(th, int(big)), ControllerSpec(None))
@@ -291,8 +295,6 @@ def sample(robot, train, pop, kept: int, seed: int = 0) -> list[dict]:
                 f"{'goal' if ep.reached_goal else 'timeout'}, {len(record)} solves",
                 flush=True,
             )
-    finally:
-        ipopt.IpoptMPC.solve = solve
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(others), size=min(kept, len(others)), replace=False)
     return lengthened + [others[i] for i in sorted(pick)]
@@ -300,26 +302,18 @@ def sample(robot, train, pop, kept: int, seed: int = 0) -> list[dict]:
 
 def batch_inputs(robot, train, probs, N):
     """Padded arrays of the problems: start, goal, horizon, the warm starts."""
-
-    def pad(a, length):
-        return np.vstack([a, np.repeat(a[-1:], length - len(a), 0)])
-
     x0 = np.array([p["x0"] for p in probs])
     goal = np.array([p["goal"] for p in probs])
     n = np.array([p["guess"].horizon for p in probs], dtype=np.int32)
-    X0 = np.array([pad(p["guess"].X, N + 1) for p in probs])
-    U0 = np.array([pad(p["guess"].U, N) for p in probs])
+    X0 = np.array([pad_rows(p["guess"].X, N + 1) for p in probs])
+    U0 = np.array([pad_rows(p["guess"].U, N) for p in probs])
     # the closed loops' start (vhmpc_jax.loop.batched): a grown stage (past the previous
     # horizon) at rest
     U_rest = U0.copy()
     for i, p in enumerate(probs):
         U_rest[i][np.arange(N) >= p["prev_n"]] = 0.0
-    X_rest = np.array(
-        [
-            np.asarray(jaxmpc.rollout(batched.weights(robot, 1.0), jnp.asarray(a), jnp.asarray(u)))
-            for a, u in zip(x0, U_rest, strict=True)
-        ]
-    )
+    w = batched.weights(robot, 1.0)
+    X_rest = np.asarray(jax.vmap(lambda a, u: jaxmpc.rollout(w, a, u))(jnp.asarray(x0), jnp.asarray(U_rest)))
     return x0, goal, n, X0, U0, X_rest, U_rest
 
 
@@ -368,14 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     codes, params, valid = (jnp.asarray(a) for a in pack(train.obstacles, CAPACITY))
     obs = jaxmpc.Obstacles(codes, params, valid)
     x0, goal, n, X0, U0, X_rest, U_rest = batch_inputs(robot, train, probs, N)
-
-    def pad(a, length, fill_last):
-        k = length - len(a)
-        return np.vstack([a, np.repeat(a[-1:], k, 0) if fill_last else np.zeros((k, a.shape[1]))])
-
     cost_fn = jax.jit(jax.vmap(lambda X, U, gl, n: jaxmpc.objective(w, X, U, gl, n)))
-    ref_X = np.array([pad(p["res"].plan.X, N + 1, True) for p in probs])
-    ref_U = np.array([pad(p["res"].plan.U, N, False) for p in probs])
+    ref_X = np.array([pad_rows(p["res"].plan.X, N + 1) for p in probs])
+    ref_U = np.array([pad_rows(p["res"].plan.U, N, fill_last=False) for p in probs])
     for p, c in zip(probs, np.asarray(cost_fn(ref_X, ref_U, goal, n)), strict=True):
         p["ref_cost"] = float(c)
 
