@@ -12,8 +12,9 @@ stalled at the final μ, or the iteration budget) finishes that control step and
 the next one's solve in the same pass (:class:`~vhmpc_jax.loop.batched.Loop`'s halves,
 shared with the batched loop), and a lane whose episode has ended loads the next waiting
 one. A pass finds a solve converged before its Newton step, so that step is the next
-solve's first (:func:`_pass_ends_first`). The work of E episodes over L lanes is then about their total iterations / L, not
-L × (the sum over steps of the slowest member's iterations).
+solve's first (:func:`_pass_ends_first`). The work of E episodes over L lanes is then
+about their total iterations / L, not L × (the sum over steps of the slowest member's
+iterations).
 The iteration's costliest rare part, the inertia correction of an indefinite Newton
 system, runs only in the lanes that need it, gathered (:func:`_advance_lanes`).
 
