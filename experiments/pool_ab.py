@@ -44,9 +44,6 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``lanes``: ``base`` runs up to 128 lanes per device, ``new`` up to
   :data:`vhmpc_jax.loop.pool.CPU_LANES_MAX` (64; at batch 2000 the pool's widths are
   each device's 128 and 16 lanes against 64 and 8).
-- ``ends``: ``base`` ends a converged solve's control step after the pass's Newton
-  step (computed and discarded), ``new`` before it, the lane's next solve taking that
-  step (:func:`vhmpc_jax.loop.pool._pass_ends_first`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -55,7 +52,7 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 
-The first nine change code (a context manager around ``base``'s tracing), the last three
+The first eight change code (a context manager around ``base``'s tracing), the last three
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -206,12 +203,6 @@ def wider_correction():
     return pool_constant("CORRECTION_SHARE", 8)
 
 
-def ends_last():
-    """Within: the pool's passes end steps after the Newton step, as up to 4443658
-    (:data:`vhmpc_jax.loop.pool.ENDS_FIRST` False)."""
-    return pool_constant("ENDS_FIRST", False)
-
-
 def wider_pools():
     """Within: up to 128 lanes per device (:data:`vhmpc_jax.loop.pool.CPU_LANES_MAX`: 64)."""
     return pool_constant("CPU_LANES_MAX", 128)
@@ -336,7 +327,6 @@ VARIANTS = {
     "trials": every_trial_point,
     "width": wider_correction,
     "lanes": wider_pools,
-    "ends": ends_last,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

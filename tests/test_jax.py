@@ -695,32 +695,6 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
         pool_runner(params, key=np.zeros(5))
 
 
-@POOL_OF_SIX
-def test_pool_ending_converged_solves_first_gives_the_same_episodes_in_fewer_passes(
-    pool_runner, train, evaluation, robot, monkeypatch
-):
-    # The default pass ends a converged solve before its Newton step and gives that step
-    # to the lane's next solve (pool._pass_ends_first); the pass up to 4443658 computed
-    # it and threw it away (pool.ENDS_FIRST False). The same six episodes through both
-    # must be the same episodes, solve for solve and iteration for iteration (the same
-    # arithmetic, only in other passes); and the first must save about one lane pass per
-    # solve that a later step follows in its lane (exactly one, but a solve that stalls
-    # or reaches the budget ends a pass later than before).
-    jobs = _multi_process_jobs(train, evaluation)
-    eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
-    params = jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in (0, 1, 2, 2, 0, 1)]))
-    got, ran = pool_runner(params, stats=True)
-    monkeypatch.setattr(pool, "ENDS_FIRST", False)
-    last = pool.make_pool_runner(robot, _loop_static(robot), (4, 2))
-    ref, ran_last = last(params, stats=True)  # traced (and compiled) at this call, ends last
-    _assert_same_episodes(got, ref, [(i, i) for i in range(6)])
-    its = np.asarray(ref.iterations)
-    followed = int(np.count_nonzero(its)) - its.shape[0]  # solves with another after them
-    saved = int(ran_last["lane_passes"]) - int(ran["lane_passes"])
-    assert 0.9 * followed <= saved <= followed, (saved, followed)
-    assert int(ran_last["lane_passes"]) >= int(its.sum())
-
-
 def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
     # The three paper configurations, each twice, through a pool of three horizon classes
     # (2, 10 and 20 stages; 2 lanes each per device, then 1 each): N = 2 solves on 2
@@ -929,10 +903,7 @@ def test_sharing_pool_gives_the_unshared_pools_episodes_with_less_work(pool_runn
     got, ran_shared = shared(params, stats=True)
     _assert_same_episodes(got, ref, [(i, i) for i in range(6)], iterations_apart=2)
     assert ran_shared["lane_passes"] <= 0.8 * ran["lane_passes"], (ran_shared, ran)
-    # (a pass ends a converged solve and takes the next one's first iteration: at most one
-    # lane pass saved per solve that another follows in its episode)
-    its = np.asarray(ref.iterations)
-    assert ran["lane_passes"] >= int(its.sum()) - (int(np.count_nonzero(its)) - its.shape[0])
+    assert ran["lane_passes"] >= int(np.asarray(ref.iterations).sum())
 
 
 @settings(max_examples=200, deadline=None)

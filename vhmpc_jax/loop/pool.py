@@ -11,10 +11,8 @@ every lane. A lane whose solve has ended (``jaxmpc`` Options' monotone rule: con
 stalled at the final μ, or the iteration budget) finishes that control step and starts
 the next one's solve in the same pass (:class:`~vhmpc_jax.loop.batched.Loop`'s halves,
 shared with the batched loop), and a lane whose episode has ended loads the next waiting
-one. A pass finds a solve converged before its Newton step, so that step is the next
-solve's first (:func:`_pass_ends_first`). The work of E episodes over L lanes is then
-about their total iterations / L, not L × (the sum over steps of the slowest member's
-iterations).
+one. The work of E episodes over L lanes is then about their total iterations / L, not
+L × (the sum over steps of the slowest member's iterations).
 The iteration's costliest rare part, the inertia correction of an indefinite Newton
 system, runs only in the lanes that need it, gathered (:func:`_advance_lanes`).
 
@@ -74,12 +72,6 @@ CPU_EPISODES_PER_LANE = 8
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
 # 64) before 2026-12-21 (docs/jax.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
-# A pass ends the converged solves before its Newton step (_pass_ends_first), and the
-# model at their lanes' next first iterates runs in one lane in RELINEARIZE_SHARE of the
-# pass's, in rounds of that many where more need it (about one lane in seven ends a
-# step in a pass of the bench's pools; docs/jax.md, "Ends first")
-ENDS_FIRST = True
-RELINEARIZE_SHARE = 4
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.5, the
 # best of the splits measured at 500 and 2000 episodes (docs/jax.md)
 CLASS_LANES = 1.5
@@ -136,22 +128,15 @@ def correction_width(lanes: int) -> int:
     return max(1, lanes // CORRECTION_SHARE)
 
 
-def _lane_linearized(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane) -> jaxmpc.Linearized:
-    """A lane's iteration's first part (:func:`jaxmpc._linearized`): the model at its
-    iterate, the end test and μ."""
-    return jaxmpc._linearized(_problem(Loop(robot, st, p), lane.c, lane.q), lane.it)
-
-
-def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, lin=None):
+def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """A lane's iteration up to its Newton system: (:class:`jaxmpc.Linearized`,
-    :class:`jaxmpc.RiccatiSystem`); ``~system.definite``: the system needs the inertia
-    correction. ``lin``: the iteration's first part, where already computed."""
+    :class:`jaxmpc.RiccatiSystem`); ``~system.definite``: the system needs the inertia correction."""
     pb = _problem(Loop(robot, st, p), lane.c, lane.q)
-    lin = jaxmpc._linearized(pb, lane.it) if lin is None else lin
+    lin = jaxmpc._linearized(pb, lane.it)
     return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lane.it.z, lin.mu)
 
 
-def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, lin=None):
+def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """One interior-point iteration in every lane (``p``, ``lane``: a leading axis L),
     as :func:`_advance` under ``vmap``, but the inertia correction of an indefinite
     system (:func:`jaxmpc.corrected_gains`: some 18 Riccati recursions) runs only in the
@@ -160,14 +145,9 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane,
     about 4 % of the lanes' iterations need it, so 16 lanes without the gathering ran
     it in some 40 % of the passes, at about the cost of the rest of the iteration each
     time (docs/jax.md). Likewise the line search's trial points after the first run only
-    in the lanes whose first does not decrease the merit (:func:`other_trials`). ``lin``
-    (a leading axis L): the iterations' first parts (:func:`_lane_linearized`), where
-    already computed (:func:`_pass_ends_first`)."""
+    in the lanes whose first does not decrease the merit (:func:`other_trials`)."""
     opt = st.solver
-    if lin is None:
-        lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
-    else:
-        lin, sys = jax.vmap(lambda p, ln, li: _lane_system(robot, st, p, ln, li))(p, lane, lin)
+    lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     need = lane.busy & ~sys.definite
@@ -214,14 +194,14 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane,
     return jax.vmap(finish)(p, lane, lin, tr, *trial)
 
 
-def in_rounds(fn, args, fill, need, width=None):
+def in_rounds(fn, args, fill, need):
     """``fn(*args)`` (``fn`` vmapped over the leading lane axis of ``args`` and of its
     outputs) where ``need``, ``fill`` elsewhere. The lanes in need are gathered into
-    ``width`` lanes (:func:`correction_width` by default) at a time, in as many rounds as
-    it takes (none where no lane needs it); where that width is every lane, ``fn`` runs
-    in all of them, in the passes where one needs it."""
+    :func:`correction_width` lanes at a time, in as many rounds as it takes (none where no
+    lane needs it); where that width is every lane, ``fn`` runs in all of them, in the
+    passes where one needs it."""
     L = need.shape[0]
-    W = correction_width(L) if width is None else width
+    W = correction_width(L)
     if W >= L:
 
         def everywhere():
@@ -321,32 +301,19 @@ def _advance_classes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lan
 
 def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=None, lengths=None):
     """One pass of the pool's L lanes (``p`` and ``lane`` with a leading axis L): an
-    interior-point iteration in every lane and the end of the control step (or episode)
+    interior-point iteration in every lane, then the end of the control step (or episode)
     in the busy lanes whose solve has ended or whose step does not solve: (lanes, the
     steps' records (L, ...) and their rows or −1 where no step ended, whether each episode
-    ended, its final carry (meaningful only there), whether each lane's step ended in
-    this pass). The ends of steps (the solution's rollout, Algorithm 1, the warm start,
-    the next solve's first iterate) run under a branch, skipped in the passes where no
-    busy lane's step ends: most passes of a narrow pool (docs/jax.md). With the Riccati
-    solver and one horizon class (the bench's and the tuner's pools) and
-    :data:`ENDS_FIRST`, a solve that has converged ends before the pass's Newton step,
-    and its lane's next solve takes that step (:func:`_pass_ends_first`); otherwise the
-    ends follow the iteration."""
+    ended, its final carry (meaningful only there)). The ends of steps (the solution's
+    rollout, Algorithm 1, the warm start, the next solve's first iterate) run under a
+    branch, skipped in the passes where no busy lane's step ends: most passes of a narrow
+    pool (docs/jax.md)."""
     if lengths is not None and len(lengths) > 1:
         lane, solved = _advance_classes(robot, st, p, lane, regions, lengths)
     elif st.solver.linear_solver == "riccati":
-        if ENDS_FIRST:
-            return _pass_ends_first(robot, st, p, lane)
         lane, solved = _advance_lanes(robot, st, p, lane)
     else:
         lane, solved = jax.vmap(lambda p, ln: _advance(robot, st, p, ln), axis_name=BATCH_AXIS)(p, lane)
-    some = lane.busy & (~lane.q.solve_now | solved)
-    return (*_ends(robot, st, p, lane, solved, some), some)
-
-
-def _ends(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved, some):
-    """:func:`_end_step` in every lane (a leading axis L) under a branch taken where any
-    lane's step ends (``some``)."""
     # jitted, so that the branch below reuses the trace the shapes come from
     ends = jax.jit(jax.vmap(lambda p, ln, s: _end_step(robot, st, p, ln, s)))
     shapes = jax.eval_shape(ends, p, lane, solved)
@@ -356,46 +323,8 @@ def _ends(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solved, 
         rec, final = (jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), t) for t in (shapes[1], shapes[4]))
         return lane, rec, jnp.full(L, -1, jnp.int32), jnp.zeros(L, bool), final
 
-    return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
-
-
-def relinearize_width(lanes: int) -> int:
-    """How many of ``lanes`` lanes the first part of a new solve's first iteration runs in
-    at once, in a pass that ends steps (:func:`_pass_ends_first`)."""
-    return max(1, lanes // RELINEARIZE_SHARE)
-
-
-def _pass_ends_first(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
-    """:func:`_pass` with the ends of steps before the Newton step. A pass computes the
-    model at every lane's iterate and its end test (:func:`_lane_linearized`); a lane
-    whose solve ends there (E_0 ≤ tol, or it stalled or reached the budget in the pass
-    before) ends its control step at once, and its next solve's first iterate takes the
-    model of its own (gathered into :func:`relinearize_width` lanes at a time,
-    :func:`in_rounds`) and then this pass's Newton step, with the other lanes'. Where
-    the ends follow the iteration (:data:`ENDS_FIRST` False), the pass that finds a
-    solve converged computes a Newton step only to discard it: about one in each solve's
-    seven passes along the bench's closed loops (docs/jax.md, "Ends first"). Every
-    solve takes the same iterations from the same iterates either way; only which pass
-    each one runs in differs."""
-    opt = st.solver
-    lin = jax.vmap(lambda p, ln: _lane_linearized(robot, st, p, ln))(p, lane)
-    # stalled at the final μ, or at the budget, in the pass before (those passes end no
-    # step themselves: they would need the model at the new iterate)
-    before = lane.it.done | (lane.count >= opt.iters)
-    solved = before | lin.done
-    # the pass that finds E_0 ≤ tol counts as one of the solve's iterations, as in jaxmpc.solve
-    lane = lane._replace(count=jnp.where(lin.done & ~before, lane.count + 1, lane.count))
     some = lane.busy & (~lane.q.solve_now | solved)
-    lane, rec, row, over, final = _ends(robot, st, p, lane, solved, some)
-    lin = in_rounds(
-        jax.vmap(lambda p, ln: _lane_linearized(robot, st, p, ln)),
-        (p, lane),
-        lin,
-        some & lane.busy,
-        relinearize_width(lane.busy.shape[0]),
-    )
-    lane, _ = _advance_lanes(robot, st, p, lane, lin)
-    return lane, rec, row, over, final, some
+    return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
 
 
 def widths(
@@ -565,19 +494,19 @@ def run_pool(
     def body(state, i=0):
         lane, lane_p, pending, tree, bufs, finals, stats, wait_cls = state
         stats = PoolStats(stats.passes + 1, stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32))
-        lane, rec, row, over, final, moved = passes(lane_p, lane, i)
+        lane, rec, row, over, final = passes(lane_p, lane, i)
         ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
         bufs = jax.tree.map(lambda b, r: b.at[ep_rec, jnp.maximum(row, 0)].set(r, mode="drop"), bufs, rec)
         finals = jax.tree.map(
             lambda f, v: f.at[jnp.where(over, lane.ep, E)].set(v, mode="drop"), finals, final
         )
         if share:
-            pending, tree, wait_cls = _fork(robot, st, params, lane, moved, pending, tree, wait_cls, cls_of)
+            pending, tree, wait_cls = _fork(robot, st, params, lane, pending, tree, wait_cls, cls_of)
         if K > 1:
             # a step prepared in this pass whose horizon is of another class than its lane's
             # leaves the lane and waits, with its carry, for one of that class
             k = cls_of(lane.q.n)
-            out = lane.busy & moved & lane.q.solve_now & (k != lane_cls[i])
+            out = lane.busy & (lane.count == 0) & lane.q.solve_now & (k != lane_cls[i])
 
             def release(lane, pending, wait_cls, tree):
                 to = jnp.where(out, lane.ep, E)
@@ -712,15 +641,7 @@ class _Tree(NamedTuple):
 
 
 def _fork(
-    robot: RobotConfig,
-    st: Static,
-    params: EpisodeParams,
-    lane: Lane,
-    moved,
-    pending,
-    tree: _Tree,
-    wait_cls,
-    cls_of,
+    robot: RobotConfig, st: Static, params: EpisodeParams, lane: Lane, pending, tree: _Tree, wait_cls, cls_of
 ):
     """Split the groups whose step ended in this pass where their members' next horizons
     differ from the lane's (the horizon its first member's rule chose): the leaving
@@ -729,7 +650,7 @@ def _fork(
     group's class (``cls_of`` of its next horizon), set for the new groups."""
     E, L = pending.shape[0], lane.busy.shape[0]
     ids = jnp.arange(E, dtype=jnp.int32)
-    moved = moved & lane.busy & lane.q.solve_now  # a new step prepared in this pass
+    moved = lane.busy & (lane.count == 0) & lane.q.solve_now  # a new step prepared in this pass
     slot = (
         jnp.full(E, -1, jnp.int32)
         .at[jnp.where(lane.busy, lane.ep, E)]
