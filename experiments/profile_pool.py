@@ -3,7 +3,7 @@
     python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
                                        [--inertia] [--trials] [--compare-trig]
                                        [--correction-widths 1,2,4,8] [--ends-widths 8,16,64]
-                                       [--ends-kernels]
+                                       [--model-widths 4,8,16,64] [--ends-kernels]
                                        [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
@@ -30,14 +30,16 @@ many of the lanes, the widths in turn, three rounds (what one round of
 :func:`vhmpc_jax.loop.pool.corrected` costs at each width; docs/jax.md, "The inertia
 correction in fewer lanes"). With ``--ends-widths 8,16,64``, likewise the ends of control
 steps alone (:func:`vhmpc_jax.loop.pool._end_step`, vmapped, every lane ending) on that
-many lanes at their episodes' start. With ``--ends-kernels``, the ends of control steps
-alone are compiled for ``--lanes`` lanes and their kernels counted by kind (XLA's top-level
-instructions: fusions, copies and the rest), with the fusions that compute no more than a
-select or a copy (what a lane's ``pick`` would cost where XLA did not fuse it into the
-value's producer). With ``--compare-trig``, the pass is compiled a second time
-with ``jnp.sin``/``jnp.cos``
-(XLA's calls of the C library) in place of :mod:`vhmpc_jax.trig`'s, and the two are timed
-in turn, three times each, in the one process (docs/jax.md, "Sine and cosine").
+many lanes at their episodes' start, and with ``--model-widths 4,8,16,64`` an
+iteration's first part alone (:func:`jaxmpc._linearized`: the model at the iterate, the
+end test and μ; docs/jax.md, "Ending converged solves first"). With ``--ends-kernels``,
+the ends of control steps alone are compiled for ``--lanes`` lanes and their kernels
+counted by kind (XLA's top-level instructions: fusions, copies and the rest), with the
+fusions that compute no more than a select or a copy (what a lane's ``pick`` would cost
+where XLA did not fuse it into the value's producer). With ``--compare-trig``, the pass is
+compiled a second time with ``jnp.sin``/``jnp.cos`` (XLA's calls of the C library) in
+place of :mod:`vhmpc_jax.trig`'s, and the two are timed in turn, three times each, in the
+one process (docs/jax.md, "Sine and cosine").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.
@@ -198,6 +200,18 @@ def correction_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
     return in_turn(every, lambda w: jax.tree.map(lambda a: a[:w], system), widths)
 
 
+def model_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
+    """:func:`in_turn` of an iteration's first part alone (:func:`jaxmpc._linearized`: the
+    model at the iterate, the end test and μ), vmapped over the first ``width`` lanes at
+    their first iterate."""
+
+    def first_part(p, ln):
+        return jaxmpc._linearized(pool._problem(batched.Loop(robot, st, p), ln.c, ln.q), ln.it)
+
+    first = jax.jit(jax.vmap(first_part))
+    return in_turn(first, lambda w: jax.tree.map(lambda a: a[:w], (p, lanes0)), widths)
+
+
 def ends_alone(robot, st):
     """The ends of control steps alone (:func:`vhmpc_jax.loop.pool._end_step`), vmapped
     over lanes and jitted: ``(p, lanes, solved) -> ...``."""
@@ -351,6 +365,13 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the ends of control steps alone at these widths (at most --lanes)",
     )
     ap.add_argument(
+        "--model-widths",
+        default="",
+        metavar="W1,W2,...",
+        help="also time an iteration's first part alone (the model at the iterate, the end test, "
+        "mu) at these widths (at most --lanes)",
+    )
+    ap.add_argument(
         "--ends-kernels",
         action="store_true",
         help="also count the kernels of the ends of control steps alone, compiled for --lanes",
@@ -400,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         for flag, text, rounds, what in (
             ("--correction-widths", args.correction_widths, correction_rounds, "inertia correction alone"),
             ("--ends-widths", args.ends_widths, ends_rounds, "ends of steps alone"),
+            ("--model-widths", args.model_widths, model_rounds, "iteration's first part alone"),
         ):
             if text:
                 print_by_width(what, rounds(robot, st, p, lanes0, parse_widths(ap, flag, text, L)))
