@@ -695,6 +695,48 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
         pool_runner(params, key=np.zeros(5))
 
 
+@functools.cache
+def _unsolved_and_finished(which: int, robot, train, evaluation):
+    """A jitted (done, reached, at_goal, out_of_time, steps) → (Loop.unsolved's carry,
+    Loop.finish's) for a step that does not solve, from the carry three steps into the
+    ``which``-th of the closed-loop tests' configurations."""
+    scenario, spec = _multi_process_jobs(train, evaluation)[which]
+    p = jax.tree.map(jnp.asarray, batched.episode_params(scenario, robot, spec.horizon, spec.cbf, CAP))
+    loop = batched.Loop(robot, _loop_static(robot), p)
+    c0 = jax.jit(lambda c: jax.lax.fori_loop(0, 3, lambda i, c: loop.step(c)[0], c))(loop.init())
+
+    @jax.jit
+    def both(done, reached, at_goal, out_of_time, steps):
+        c = c0._replace(done=done, reached=reached, steps=steps)
+        q = loop.prepare(c)._replace(solve_now=jnp.asarray(False), at_goal=at_goal, out_of_time=out_of_time)
+        z = jnp.zeros(q.lam_g.size + 4 * N_MAX)
+        sol = jaxmpc._solution(pool._problem(loop, c, q), q.Ug.reshape(-1), z, 7)
+        return loop.unsolved(c, q), loop.finish(c, q, sol)[0]
+
+    return both
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    done=st.booleans(),
+    reached=st.booleans(),
+    at_goal=st.booleans(),
+    out_of_time=st.booleans(),
+    steps=st.integers(0, 299),
+    which=st.integers(0, 2),
+)
+def test_a_step_that_does_not_solve_ends_as_finish_ends_it(
+    done, reached, at_goal, out_of_time, steps, which, train, evaluation, robot
+):
+    # Loop.unsolved (the pool's end flags where the next step does not solve) must give
+    # the carry Loop.finish gives for such a step, every field exactly, whatever the
+    # flags; the carry is one three steps into a paper configuration's loop.
+    both = _unsolved_and_finished(which, robot, train, evaluation)
+    got, want = both(*(jnp.asarray(v) for v in (done, reached, at_goal, out_of_time)), jnp.int32(steps))
+    for field, a, b in zip(batched.Carry._fields, got, want, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), field
+
+
 def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, train, evaluation, robot):
     # The three paper configurations, each twice, through a pool of three horizon classes
     # (2, 10 and 20 stages; 2 lanes each per device, then 1 each): N = 2 solves on 2

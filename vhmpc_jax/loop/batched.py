@@ -375,6 +375,12 @@ class Loop:
         return new, rec
 
     @staticmethod
+    def unsolved(c: Carry, q: StepProblem) -> Carry:
+        """The carry after a step that does not solve (``q.solve_now`` False): what
+        :meth:`finish` gives there (only the end flags change), without its plant step."""
+        return c._replace(done=c.done | q.at_goal | q.out_of_time, reached=c.reached | (~c.done & q.at_goal))
+
+    @staticmethod
     def grown(c: Carry, q: StepProblem):
         """Whether Algorithm 1 (or the policy) has lengthened the horizon since the previous
         solve (the solver's ``grown``: Options.mu0_grown)."""

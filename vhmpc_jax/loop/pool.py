@@ -248,7 +248,7 @@ def _end_step(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, solv
     moves = ~lane.q.solve_now | solved  # this control step ends in this pass
     c_a, rec = loop.finish(lane.c, lane.q, sol)
     q_b = loop.prepare(c_a)
-    c_end, _ = loop.finish(c_a, q_b, sol)  # the end flags, where q_b does not solve
+    c_end = loop.unsolved(c_a, q_b)  # the end flags, where q_b does not solve
     # S control steps taken: the episode stops there without a goal check, as the batched
     # loop's S bodies do (it counts as a timeout)
     capped = lane.q.solve_now & (c_a.steps >= st.steps)
