@@ -1350,3 +1350,42 @@ def test_a_lengthened_horizons_solve_starts_from_mu0_grown_and_only_it(
     assert np.array_equal(np.asarray(got.s), np.asarray(plain.s))
     want_z = np.maximum(np.asarray(plain.z), expected / np.asarray(plain.s))
     assert np.allclose(np.asarray(got.z), want_z, rtol=1e-12, atol=0.0)
+
+
+@functools.cache
+def _both_loops(train, robot, iters):
+    """A jitted drawn problem → (jaxmpc._iterate's result, the same solve by jaxmpc._iteration
+    one iteration at a time, each with its count: the loop before 2026-12-21)."""
+    w, obs, _, goal, _, _ = _drawn_start(train, robot, 0)
+    opt = jaxmpc.Options(iters=iters)
+
+    def both(x0, n, U, Z, warm):
+        pb = jaxmpc._Problem(w, obs, x0, goal, n, opt, N_MAX)
+        st0 = jaxmpc._start(pb, U, Z, warm)
+        its, st = jax.lax.while_loop(
+            lambda c: (c[0] < opt.iters) & ~c[1].done,
+            lambda c: (c[0] + 1, jaxmpc._iteration(pb, c[1])[0]),
+            (jnp.asarray(0), st0),
+        )
+        return jaxmpc._iterate(pb, U, Z, warm), (st.u, st.s, st.z, st.mu, its)
+
+    return jax.jit(both)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 10_000), n=st.integers(2, N_MAX), warm=st.booleans(), iters=st.sampled_from([3, 60])
+)
+def test_a_solve_ends_where_its_model_finds_it_converged_without_a_last_newton_step(
+    train, robot, seed, n, warm, iters
+):
+    # jaxmpc._iterate takes each Newton step from the model of the trip before and ends
+    # where the model at the new iterate passes the end test; the loop before it ran
+    # whole iterations (model, end test, step) and so computed a Newton step in the one
+    # that found the solve converged, and discarded it. The two must give the same
+    # iterate, bit for bit, and the same count (the converging iteration counted in
+    # both), for drawn starts, converged (iters 60) or cut at a budget (iters 3).
+    _, _, x0, _, U, Z = _drawn_start(train, robot, seed)
+    got, want = _both_loops(train, robot, iters)(x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
+    for name, a, b in zip(("u", "s", "z", "mu", "iterations"), got, want, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (name, np.asarray(a), np.asarray(b))

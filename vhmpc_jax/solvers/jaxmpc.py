@@ -1116,11 +1116,25 @@ def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
         st = jax.lax.fori_loop(0, opt.iters, lambda i, st: _iteration(pb, st)[0], st0)
         its = jnp.asarray(opt.iters)
     elif opt.mu_strategy == "monotone":
-        its, st = jax.lax.while_loop(
-            lambda c: (c[0] < opt.iters) & ~c[1].done,
-            lambda c: (c[0] + 1, _iteration(pb, c[1])[0]),
-            (jnp.asarray(0), st0._replace(done=jnp.asarray(False))),
+        # Each trip takes a step and then the model at the new iterate, whose end test
+        # decides whether another trip follows: the iteration that finds E_0 ≤ tol needs no
+        # Newton step (an iteration of _iteration would compute one and discard it). It
+        # still counts as one of the solve's iterations, as a pass of the pool's
+        # (vhmpc_jax.loop.pool) does, so that both loops report the same counts.
+
+        def trip(c):
+            k, st, lin = c
+            st = _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))[0]
+            return k + 1, st, _linearized(pb, st)
+
+        st0 = st0._replace(done=jnp.asarray(False))
+        k, st, lin = jax.lax.while_loop(
+            lambda c: (c[0] < opt.iters) & ~c[1].done & ~c[2].done,
+            trip,
+            (jnp.asarray(0), st0, _linearized(pb, st0)),
         )
+        # stalled (st.done) or at the budget: no iteration found E_0 ≤ tol
+        its = k + (lin.done & ~st.done & (k < opt.iters)).astype(k.dtype)
     else:
         raise ValueError(f"Options.mu_strategy {opt.mu_strategy!r}: expected 'fixed' or 'monotone'")
     return st.u, st.s, st.z, st.mu, its
