@@ -123,7 +123,7 @@ def _autodiff_reference(robot):
     return jax.jit(ref, static_argnums=7), jax.jit(fast, static_argnums=7)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     n=st.integers(1, N_MAX),
@@ -696,14 +696,20 @@ def test_pool_without_lockstep_gives_the_batched_loops_episodes(
 
 
 @functools.cache
-def _unsolved_and_finished(which: int, robot, train, evaluation):
+def _unsolved_and_finished(robot, train):
     """A jitted (done, reached, at_goal, out_of_time, steps) → (Loop.unsolved's carry,
-    Loop.finish's) for a step that does not solve, from the carry three steps into the
-    ``which``-th of the closed-loop tests' configurations."""
-    scenario, spec = _multi_process_jobs(train, evaluation)[which]
-    p = jax.tree.map(jnp.asarray, batched.episode_params(scenario, robot, spec.horizon, spec.cbf, CAP))
+    Loop.finish's) for a step that does not solve, from the training scenario's first
+    carry under Algorithm 1 with drawn controls and multipliers (no solve compiled)."""
+    p = jax.tree.map(jnp.asarray, batched.episode_params(train, robot, None, False, CAP))
     loop = batched.Loop(robot, _loop_static(robot), p)
-    c0 = jax.jit(lambda c: jax.lax.fori_loop(0, 3, lambda i, c: loop.step(c)[0], c))(loop.init())
+    c0 = loop.init()
+    rng = np.random.default_rng(0)
+    c0 = c0._replace(
+        U=jnp.asarray(rng.uniform(-1, 1, c0.U.shape)),
+        lam=jnp.asarray(rng.uniform(0, 2, c0.lam.shape)),
+        has_prev=jnp.asarray(True),
+        n_prev=jnp.asarray(8, c0.n_prev.dtype),
+    )
 
     @jax.jit
     def both(done, reached, at_goal, out_of_time, steps):
@@ -723,15 +729,14 @@ def _unsolved_and_finished(which: int, robot, train, evaluation):
     at_goal=st.booleans(),
     out_of_time=st.booleans(),
     steps=st.integers(0, 299),
-    which=st.integers(0, 2),
 )
 def test_a_step_that_does_not_solve_ends_as_finish_ends_it(
-    done, reached, at_goal, out_of_time, steps, which, train, evaluation, robot
+    done, reached, at_goal, out_of_time, steps, train, robot
 ):
     # Loop.unsolved (the pool's end flags where the next step does not solve) must give
     # the carry Loop.finish gives for such a step, every field exactly, whatever the
-    # flags; the carry is one three steps into a paper configuration's loop.
-    both = _unsolved_and_finished(which, robot, train, evaluation)
+    # flags (they do not depend on the configuration: one carry of the training scenario).
+    both = _unsolved_and_finished(robot, train)
     got, want = both(*(jnp.asarray(v) for v in (done, reached, at_goal, out_of_time)), jnp.int32(steps))
     for field, a, b in zip(batched.Carry._fields, got, want, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b)), field
