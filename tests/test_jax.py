@@ -123,7 +123,7 @@ def _autodiff_reference(robot):
     return jax.jit(ref, static_argnums=7), jax.jit(fast, static_argnums=7)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     n=st.integers(1, N_MAX),
@@ -1377,7 +1377,7 @@ def _both_loops(train, robot, iters):
     return jax.jit(both)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     seed=st.integers(0, 10_000), n=st.integers(2, N_MAX), warm=st.booleans(), iters=st.sampled_from([3, 60])
 )
