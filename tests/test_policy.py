@@ -82,7 +82,7 @@ def _loss(sim: Simulator, theta, P, scales, weight: float = 0.5) -> float:
     return float(sim.value_and_grad(theta, P, weight, scales)[0][0])
 
 
-def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small):
+def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small, mlp_sim):
     # The relaxed Algorithm 1 at the robot file's parameters against the hard loop
     # (Algorithm 1 itself, no policy). Tolerance: at τ = 1e-3 the trigger's sigmoids are
     # 1e-4 m wide and the stage masks differ from 0/1 by e^-500, so the runs must agree
@@ -93,16 +93,27 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small):
     tr = jax.jit(batched.batched_episodes(cfg.robot, st))(P)
     ref = np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(tr, P))
     assert np.asarray(tr.reached_goal).all()
-    errors = {}
-    for temp in (1.0, 1e-3):
-        sim = Simulator(cfg, Relaxation(temperature=temp))
-        got = np.array(sim.objectives(sim.initial(), P)[:3])
-        errors[temp] = np.max(np.abs(got - ref) / np.abs(ref))
-        if temp == 1e-3:
-            tr_soft = sim.hard(P, sim.initial())  # the hard policy: Algorithm 1 through the hook
-            assert np.array_equal(np.asarray(tr_soft.horizon), np.asarray(tr.horizon))
-    assert errors[1e-3] <= 1e-6, errors
-    assert errors[1.0] > 100 * errors[1e-3], errors  # the relaxation is not a no-op
+    sim = Simulator(cfg, Relaxation(temperature=1e-3))
+    got = np.array(sim.objectives(sim.initial(), P)[:3])
+    error = np.max(np.abs(got - ref) / np.abs(ref))
+    assert error <= 1e-6, error
+    # The hard policy is Algorithm 1: on the hard loop's states it picks the loop's
+    # horizons, step for step. (That the batched loop's hook runs a hard policy as
+    # PolicyHorizon does is the training test's check, on the MLP.)
+    for j in range(len(cfg.train)):
+        fn = PolicyHorizon(sim.spec, sim.initial(), jax.tree.map(lambda v, j=j: v[j], P))
+        m = np.asarray(tr.active[j])
+        assert [fn(x) for x in np.asarray(tr.x[j])[m]] == np.asarray(tr.horizon[j])[m].tolist(), j
+    # The relaxation is not a no-op: at the experiment's τ = 0.3 the relaxed loop (the MLP
+    # policy's, from the program training runs, which the module compiles anyway; the
+    # temperature is static, so a second relaxed rule loop would be a compilation of its
+    # own) is far from the hard loop of the same policy.
+    th = mlp_sim.initial()
+    (_, aux), _ = mlp_sim.value_and_grad(th, P, 0.5, jnp.ones(2))
+    hard_tr = mlp_sim.hard(P, th)
+    hard_ref = np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(hard_tr, P))
+    relaxed_error = np.max(np.abs(np.array(aux[:3]) - hard_ref) / np.abs(hard_ref))
+    assert relaxed_error > 100 * error, (relaxed_error, error)
 
 
 def test_gradient_agrees_with_finite_differences(small, mlp_sim):
