@@ -487,7 +487,9 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     # tol): the fixed schedule (μ halved 30 times) reaches the same solutions (tolerance:
     # 1e-6 on the first control, 1e-8 relative on the cost, both far below the issue's
     # 0.02 / 0.5 %), in fewer iterations on problems along IPOPT's loops. A converged
-    # member is frozen: a larger iteration budget gives it bit for bit the same solution.
+    # member is frozen while the batch's others iterate: the member that ends first,
+    # solved in a batch of its own copies (the same program), ends at the same iteration
+    # with bit for bit the same solution.
     # The default end, E_0 ≤ 1e-6 (IPOPT's acceptable_tol), stops no later, within 1e-4 of
     # the first control and 1e-6 of the cost (relative): what the last decade of E_0 moves.
     solve_batch = jax.jit(
@@ -495,7 +497,6 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     )
     fixed = jaxmpc.Options(mu_strategy="fixed", iters=30)
     mono = jaxmpc.Options(mu_strategy="monotone", tol=1e-8)
-    mono_long = jaxmpc.Options(mu_strategy="monotone", tol=1e-8, iters=2 * mono.iters)
     default = jaxmpc.Options()
     assert default.mu_strategy == "monotone" and default.tol == 1e-6
     configs = ((train, 6, False), (evaluation, 12, True))
@@ -506,15 +507,22 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
         x0 = jnp.asarray(np.array([p[0] for p in probs]))
         U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
         args = (w, _obs(scenario), x0, jnp.asarray(scenario.goal), jnp.int32(n), U0, jnp.zeros((N_MAX, CAP)))
-        a, b, c, d = (solve_batch(*args, opt) for opt in (fixed, mono, mono_long, default))
+        a, b, d = (solve_batch(*args, opt) for opt in (fixed, mono, default))
         assert np.all(np.asarray(a.iterations) == 30)
         assert np.all(np.asarray(b.feasible)) and np.all(np.asarray(a.feasible))
         assert np.abs(np.asarray(b.U[:, 0] - a.U[:, 0])).max() <= 1e-6
         assert np.abs(np.asarray(b.cost / a.cost - 1)).max() <= 1e-8
         its = np.asarray(b.iterations)
         assert its.mean() < 15 and its.max() < 30, its
-        assert np.array_equal(np.asarray(c.U), np.asarray(b.U))
-        assert np.array_equal(its, np.asarray(c.iterations))
+        first = int(np.argmin(its))
+        assert its[first] < its.max()  # it is frozen for some iterations of the others
+        copies = (
+            jnp.repeat(x0[first : first + 1], len(probs), 0),
+            jnp.repeat(U0[first : first + 1], len(probs), 0),
+        )
+        alone = solve_batch(args[0], args[1], copies[0], *args[3:5], copies[1], args[6], mono)
+        assert np.array_equal(np.asarray(alone.U[0]), np.asarray(b.U[first]))
+        assert int(alone.iterations[0]) == its[first]
         assert np.all(np.asarray(d.feasible)) and np.all(np.asarray(d.iterations) <= its)
         assert np.abs(np.asarray(d.U[:, 0] - a.U[:, 0])).max() <= 1e-4
         assert np.abs(np.asarray(d.cost / a.cost - 1)).max() <= 1e-6
