@@ -95,8 +95,8 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small, mlp_si
     assert np.asarray(tr.reached_goal).all()
     sim = Simulator(cfg, Relaxation(temperature=1e-3))
     got = np.array(sim.objectives(sim.initial(), P)[:3])
-    error = np.max(np.abs(got - ref) / np.abs(ref))
-    assert error <= 1e-6, error
+    error, tol = np.max(np.abs(got - ref) / np.abs(ref)), 1e-6
+    assert error <= tol, error
     # The hard policy is Algorithm 1: on the hard loop's states it picks the loop's
     # horizons, step for step. (That the batched loop's hook runs a hard policy as
     # PolicyHorizon does is the training test's check, on the MLP.)
@@ -107,13 +107,13 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small, mlp_si
     # The relaxation is not a no-op: at the experiment's τ = 0.3 the relaxed loop (the MLP
     # policy's, from the program training runs, which the module compiles anyway; the
     # temperature is static, so a second relaxed rule loop would be a compilation of its
-    # own) is far from the hard loop of the same policy.
+    # own) is far from the hard loop of the same policy: a hundred times the tolerance.
     th = mlp_sim.initial()
     (_, aux), _ = mlp_sim.value_and_grad(th, P, 0.5, jnp.ones(2))
     hard_tr = mlp_sim.hard(P, th)
     hard_ref = np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(hard_tr, P))
     relaxed_error = np.max(np.abs(np.array(aux[:3]) - hard_ref) / np.abs(hard_ref))
-    assert relaxed_error > 100 * error, (relaxed_error, error)
+    assert relaxed_error > 100 * tol, (relaxed_error, error)
 
 
 def test_gradient_agrees_with_finite_differences(small, mlp_sim):
