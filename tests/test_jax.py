@@ -516,11 +516,8 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
         assert its.mean() < 15 and its.max() < 30, its
         first = int(np.argmin(its))
         assert its[first] < its.max()  # it is frozen for some iterations of the others
-        copies = (
-            jnp.repeat(x0[first : first + 1], len(probs), 0),
-            jnp.repeat(U0[first : first + 1], len(probs), 0),
-        )
-        alone = solve_batch(args[0], args[1], copies[0], *args[3:5], copies[1], args[6], mono)
+        x1, U1 = (jnp.repeat(a[first : first + 1], len(probs), 0) for a in (x0, U0))
+        alone = solve_batch(*args[:2], x1, *args[3:5], U1, args[6], mono)
         assert np.array_equal(np.asarray(alone.U[0]), np.asarray(b.U[first]))
         assert int(alone.iterations[0]) == its[first]
         assert np.all(np.asarray(d.feasible)) and np.all(np.asarray(d.iterations) <= its)

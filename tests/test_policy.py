@@ -91,7 +91,11 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small, mlp_si
     P = params_of(cfg, cfg.train)
     st = batched.static_for(cfg.robot, 6.0, "fixed")
     tr = jax.jit(batched.batched_episodes(cfg.robot, st))(P)
-    ref = np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(tr, P))
+
+    def hard_objectives(trace):  # (rtf, safe, goal) of hard episodes
+        return np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(trace, P))
+
+    ref = hard_objectives(tr)
     assert np.asarray(tr.reached_goal).all()
     sim = Simulator(cfg, Relaxation(temperature=1e-3))
     got = np.array(sim.objectives(sim.initial(), P)[:3])
@@ -110,8 +114,7 @@ def test_relaxed_rule_tends_to_algorithm1_as_the_temperature_falls(small, mlp_si
     # own) is far from the hard loop of the same policy: a hundred times the tolerance.
     th = mlp_sim.initial()
     (_, aux), _ = mlp_sim.value_and_grad(th, P, 0.5, jnp.ones(2))
-    hard_tr = mlp_sim.hard(P, th)
-    hard_ref = np.array(jax.vmap(lambda t, p: relaxed_objectives(cfg.robot, t, p, 0.0))(hard_tr, P))
+    hard_ref = hard_objectives(mlp_sim.hard(P, th))
     relaxed_error = np.max(np.abs(np.array(aux[:3]) - hard_ref) / np.abs(hard_ref))
     assert relaxed_error > 100 * tol, (relaxed_error, error)
 

@@ -1012,7 +1012,11 @@ def _linearized(pb: _Problem, st: _State) -> Linearized:
 
 def _iteration(pb: _Problem, st: _State):
     """One interior-point iteration: the next iterate, and (step length taken, accepted)."""
-    lin = _linearized(pb, st)
+    return _newton_stepped(pb, st, _linearized(pb, st))
+
+
+def _newton_stepped(pb: _Problem, st: _State, lin: Linearized):
+    """The rest of an iteration from its start ``lin``: the Newton step, then :func:`_stepped`."""
     return _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))
 
 
@@ -1124,7 +1128,7 @@ def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
 
         def trip(c):
             k, st, lin = c
-            st = _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))[0]
+            st = _newton_stepped(pb, st, lin)[0]
             return k + 1, st, _linearized(pb, st)
 
         st0 = st0._replace(done=jnp.asarray(False))
