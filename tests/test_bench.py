@@ -45,6 +45,7 @@ def test_bad_solver_options_are_refused_by_name(item, message):
 
 def test_horizon_classes_and_their_shares_are_parsed_or_refused_by_name(capsys):
     assert classes_arg("2,20") == (2, 20) and classes_arg("2,10,20") == (2, 10, 20)
+    assert classes_arg("none") == ()  # no classes at any batch, the evaluator's layout aside
     assert shares_arg("2,1") == (2.0, 1.0)
     for bad in ("20,2", "2,2,20", "0,20", "two,20", "2,"):
         with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
@@ -53,7 +54,11 @@ def test_horizon_classes_and_their_shares_are_parsed_or_refused_by_name(capsys):
         with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
             shares_arg(bad)
     # shares need their classes, one each (refused before anything runs)
-    for argv in (["--class-shares", "2,1"], ["--classes", "2,20", "--class-shares", "1,1,1"]):
+    for argv in (
+        ["--class-shares", "2,1"],
+        ["--classes", "none", "--class-shares", "2,1"],
+        ["--classes", "2,20", "--class-shares", "1,1,1"],
+    ):
         with pytest.raises(SystemExit):
             main(["--out", "unused", *argv])
         assert "expected one share per class of --classes" in capsys.readouterr().err

@@ -1177,6 +1177,21 @@ def test_cpu_lanes_grow_with_the_episodes_in_powers_of_two_between_16_and_64():
     assert pool.cpu_lanes(250) == 32 and pool.cpu_lanes(1000) == 64 and pool.cpu_lanes(25) == 16
 
 
+def test_evaluator_takes_horizon_classes_where_a_device_has_many_episodes(robot):
+    n, st_ = len(jax.devices()), _loop_static(robot)  # two CPU devices here (conftest)
+    for episodes in range(1, 3000, 7):
+        lay = pool.evaluator_layout(episodes, 2, N_MAX)
+        many = -(-episodes // n) >= pool.CLASS_EPISODES
+        assert lay.classes == ((2, N_MAX) if many else None), episodes
+        assert lay.class_shares == (pool.CLASS_SHARES if many else None)
+        assert lay.lanes == pool.default_lanes(episodes, 2 if many else 1)
+        pool.check_classes(lay.classes, st_)  # a split run_pool takes
+    # the bench's batches: classes at 500 and 2000, none at 50 (docs/jax.md, "Horizon classes")
+    got = [pool.evaluator_layout(b, 2, N_MAX).classes for b in (50, 500, 2000)]
+    assert got == [None, (2, N_MAX), (2, N_MAX)]
+    assert pool.evaluator_layout(5000, N_MAX, N_MAX).classes is None  # one horizon: nothing to split
+
+
 def test_realtime_mode_matches_the_reference_on_the_modelled_clock(train, robot):
     # The real-time plant mode: each solve lasts the timing model's τ(N), the plant moves
     # under the previous command meanwhile, the warm start is not shifted. The reference

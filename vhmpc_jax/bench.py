@@ -5,7 +5,9 @@ Training scenario, fixed plant mode, Algorithm 1 over a tuner-like population: t
 (``--seed``), the same individuals for both solvers. For each batch size the JAX
 evaluator (a batch of that many episodes through the pool of lanes of
 :mod:`vhmpc_jax.loop.pool`, over every device, on a CPU one per core; the episodes share
-the steps their horizon choices have in common unless ``--no-share``) is compiled once
+the steps their horizon choices have in common unless ``--no-share``; lanes and horizon
+classes as the tuner's evaluator takes them, :func:`vhmpc_jax.loop.pool.evaluator_layout`,
+unless ``--lanes`` or ``--classes``) is compiled once
 (timed: ``compile_s``, always cold: the persistent compilation cache of
 :mod:`vhmpc_jax.compile_cache` is off for the bench's run) and then run ``--repeats``
 times (best time kept), and so is the lockstep batch
@@ -143,7 +145,10 @@ def lanes_arg(text: str) -> tuple[int, ...]:
 
 
 def classes_arg(text: str) -> tuple[int, ...]:
-    """``--classes``: increasing horizons separated by commas ("2,20")."""
+    """``--classes``: increasing horizons separated by commas ("2,20"), or "none" (the
+    empty tuple: no classes at any batch)."""
+    if text == "none":
+        return ()
     try:
         out = tuple(int(t) for t in text.split(","))
     except ValueError:
@@ -204,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:
         type=classes_arg,
         default=None,
         metavar="N1,N2,...",
-        help="the pool's horizon classes, increasing to the robot's largest horizon, e.g. 2,20 "
-        "(vhmpc_jax.loop.pool.run_pool; default: none, every lane solves n_max stages)",
+        help="the pool's horizon classes at every batch, increasing to the robot's largest horizon, "
+        "e.g. 2,20, or none (vhmpc_jax.loop.pool.run_pool; default: the evaluator's, "
+        "vhmpc_jax.loop.pool.evaluator_layout: 2,20 split 2:1 where a device has at least "
+        "pool.CLASS_EPISODES episodes, else none)",
     )
     ap.add_argument(
         "--class-shares",
@@ -235,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.share_runs is not None and args.share_runs < 1:
         ap.error(f"--share-runs {args.share_runs}: expected a positive number of runs")
     shares, classes = args.class_shares, args.classes
-    if shares is not None and (classes is None or len(shares) != len(classes)):
+    if shares is not None and (not classes or len(shares) != len(classes)):
         ap.error(f"--class-shares {args.class_shares}: expected one share per class of --classes")
     try:
         overrides = solver_options(args.solver_option)
@@ -291,19 +298,26 @@ def _bench(args, overrides: dict) -> int:
     one = batched.episode_params(train, robot, None, False, 1)
     fn, n_dev = batched.sharded(robot, st)
     rates, compile_s, mean_steps, iters = {}, {}, {}, {}
-    lock_rates, lock_compile, lanes_used = {}, {}, {}
+    lock_rates, lock_compile, lanes_used, classes_used, shares_used = {}, {}, {}, {}, {}
     for b in batches:
         params = population_params(robot, train, pop[: b + (-b) % n_dev])
         # the evaluator: the pool of lanes without lockstep
-        lanes_used[b] = args.lanes or pool.default_lanes(b, len(args.classes) if args.classes else 1)
+        if args.classes is None:  # the evaluator's layout (the tuner's JAX evaluator runs it)
+            lay = pool.evaluator_layout(b, robot.horizon_min, st.n_max)
+        else:
+            cs = args.classes or None
+            lanes = pool.default_lanes(b, len(cs) if cs else 1)
+            lay = pool.Layout(lanes, cs, args.class_shares if cs else None)
+        lanes_used[b] = args.lanes or lay.lanes
+        classes_used[b], shares_used[b] = lay.classes, lay.class_shares
         runner = pool.make_pool_runner(
             robot,
             st,
             lanes_used[b],
             share=not args.no_share,
             share_runs=args.share_runs,
-            classes=args.classes,
-            class_shares=args.class_shares,
+            classes=lay.classes,
+            class_shares=lay.class_shares,
             priority=args.priority,
         )
         t0 = time.perf_counter()
@@ -346,12 +360,20 @@ def _bench(args, overrides: dict) -> int:
             else (args.share_runs or pool.share_runs(b, n_dev)),
         }
         print(
-            f"JAX pool, batch {b}, lanes {','.join(map(str, lanes_used[b]))}: {rates[b]:.2f} episodes/s "
+            f"JAX pool, batch {b}, lanes {','.join(map(str, lanes_used[b]))}"
+            f"{', classes ' + ','.join(map(str, lay.classes)) if lay.classes else ''}: "
+            f"{rates[b]:.2f} episodes/s "
             f"(compile {compile_s[b]:.1f} s; iterations per solve {iters[b]['mean_per_solve']:.1f}; "
             f"lanes ran {iters[b]['pool_work_fraction']:.2f} of the episodes' iterations)",
             flush=True,
         )
-        record = {"batch": b, "episodes_per_s": rates[b], "compile_s": compile_s[b], "lanes": lanes_used[b]}
+        record = {
+            "batch": b,
+            "episodes_per_s": rates[b],
+            "compile_s": compile_s[b],
+            "lanes": lanes_used[b],
+            "horizon_classes": lay.classes,
+        }
         if partial is not None:
             append_json_line(record | {"interior_point_iterations": iters[b]}, partial)
         if args.no_lockstep:
@@ -424,8 +446,8 @@ def _bench(args, overrides: dict) -> int:
         "lockstep_flops_per_episode_executed": flops_lockstep,
         "pool_lanes": lanes_used,
         "pool_shares_steps": not args.no_share,
-        "pool_horizon_classes": args.classes,
-        "pool_class_shares": args.class_shares,
+        "pool_horizon_classes": classes_used,
+        "pool_class_shares": shares_used,
         "pool_priority": args.priority,
         "lockstep_episodes_per_s": lock_rates,
         "lockstep_compile_s": lock_compile,

@@ -19,8 +19,9 @@ system, runs only in the lanes that need it, gathered (:func:`_advance_lanes`).
 With ``share`` (the tuner's evaluator, the bench), episodes that differ only in
 Algorithm 1's parameters run the steps their horizon choices have in common once: they
 run as groups that fork where their horizons part (:func:`run_pool`, docs/jax.md).
-With ``classes`` (opt-in), the lanes are split into horizon classes whose lanes solve
-short horizons on fewer stages than n_max (:func:`run_pool`, docs/jax.md).
+With ``classes``, the lanes are split into horizon classes whose lanes solve short
+horizons on fewer stages than n_max (:func:`run_pool`, docs/jax.md); the evaluator uses
+them where a device has many episodes (:func:`evaluator_layout`).
 
 Each episode computes exactly what :func:`~vhmpc_jax.loop.batched.episode` computes for
 it (the same steps, warm starts and iterations; ``tests/test_jax.py`` compares the two);
@@ -75,6 +76,13 @@ CORRECTION_SHARE = 32
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.5, the
 # best of the splits measured at 500 and 2000 episodes (docs/jax.md)
 CLASS_LANES = 1.5
+# Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
+# episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
+# CLASS_SHARES of the lanes. Side by side on 2026-12-21 they gave about 1.2x the
+# episodes/s at 500 and 2000 episodes (250 and 1,000 per device) and 0.71x at 50, with
+# 12-20 s more compilation (docs/jax.md, "Horizon classes")
+CLASS_EPISODES = 200
+CLASS_SHARES = (2.0, 1.0)
 
 # Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
 # lasts at least as long as its longest episode's iterations, one after another; started
@@ -935,6 +943,25 @@ def default_lanes(episodes: int, classes: int = 1) -> tuple[int, ...]:
     if classes > 1:
         ws = tuple(dict.fromkeys(max(classes, int(round(w * CLASS_LANES))) for w in ws))
     return tuple(n * w for w in ws)
+
+
+class Layout(NamedTuple):
+    """A pool's lanes and horizon classes (:func:`make_pool_runner`'s arguments)."""
+
+    lanes: tuple[int, ...]
+    classes: tuple[int, ...] | None
+    class_shares: tuple[float, ...] | None
+
+
+def evaluator_layout(episodes: int, n_min: int, n_max: int) -> Layout:
+    """The evaluator's pool for ``episodes`` episodes of horizons ``n_min``..``n_max``
+    (the tuner's JAX evaluator and the bench): on a CPU with at least CLASS_EPISODES
+    episodes per device, the horizon classes (n_min, n_max) split by CLASS_SHARES, at
+    :func:`default_lanes` for two classes; otherwise no classes, at :func:`default_lanes`."""
+    each = -(-episodes // len(jax.devices()))
+    if jax.default_backend() == "cpu" and each >= CLASS_EPISODES and n_min < n_max:
+        return Layout(default_lanes(episodes, 2), (n_min, n_max), CLASS_SHARES)
+    return Layout(default_lanes(episodes), None, None)
 
 
 def cpu_lanes(each: int) -> int:

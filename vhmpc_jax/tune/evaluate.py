@@ -136,8 +136,12 @@ class JaxEvaluator(Evaluator):
         """The pool for ``episodes`` episodes per call (one per size; on every process alike)."""
         if episodes not in self._runners:
             # the individuals of a generation share the steps their horizons have in common
-            pool, lanes = self._pool, self._pool.default_lanes(episodes)
-            self._runners[episodes] = pool.make_pool_runner(self.cfg.robot, self.static, lanes, share=True)
+            # and, in large calls, run in horizon classes (pool.evaluator_layout)
+            robot, pool = self.cfg.robot, self._pool
+            lay = pool.evaluator_layout(episodes, robot.horizon_min, self.static.n_max)
+            self._runners[episodes] = pool.make_pool_runner(
+                robot, self.static, lay.lanes, share=True, classes=lay.classes, class_shares=lay.class_shares
+            )
         return self._runners[episodes]
 
     def _template(self, episodes: int):
