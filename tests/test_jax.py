@@ -758,12 +758,17 @@ def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, trai
     # step length, so converged solves differ at the level of its tolerance, 1e-6, not
     # the 1e-6 m of two schedules of the same problems; a lane solving the wrong horizon
     # or warm start differs by centimetres). And the classes' lanes run what an
-    # unclassed pool runs: every episode's iterations within a few per cent.
+    # unclassed pool runs: every episode's iterations within a few per cent. The pool shares
+    # steps, as the tuner's evaluator runs it with classes (pool.evaluator_layout): each
+    # configuration's two copies run as one group where they share a device, whose steps
+    # both get.
     jobs = _multi_process_jobs(train, evaluation)
     eps = [batched.episode_params(s, robot, spec.horizon, spec.cbf, CAP) for s, spec in jobs]
     ref = runner(jax.tree.map(jnp.asarray, batched.stack(eps)))
     order = [0, 1, 2, 2, 0, 1]
-    classed = pool.make_pool_runner(robot, _loop_static(robot), (12, 6), classes=(2, 10, N_MAX))
+    classed = pool.make_pool_runner(  # one block per device: the copies sorted side by side
+        robot, _loop_static(robot), (12, 6), share=True, share_runs=1, classes=(2, 10, N_MAX)
+    )
     got, ran = classed(jax.tree.map(jnp.asarray, batched.stack([eps[i] for i in order])), stats=True)
     for j, i in enumerate(order):
         act = np.asarray(ref.active[i])
@@ -779,7 +784,9 @@ def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, trai
         assert abs(its - its_ref) <= 0.05 * its_ref, (j, its, its_ref)
     horizons = np.asarray(got.horizon)[np.asarray(got.active)]
     assert {2, 10, 16} <= set(horizons.tolist())  # every class solved something
-    assert ran["lane_passes"] >= int(np.asarray(got.iterations).sum())
+    # each configuration's iterations ran at least once, and copies on one device shared them
+    its = [int(np.asarray(got.iterations[j]).sum()) for j in range(len(order))]
+    assert sum(its[:3]) <= ran["lane_passes"] < sum(its), (ran["lane_passes"], its)
 
 
 def _run_processes(kind: str, out, count: int = 2) -> list[dict]:
@@ -1184,11 +1191,12 @@ def test_evaluator_takes_horizon_classes_where_a_device_has_many_episodes(robot)
         many = -(-episodes // n) >= pool.CLASS_EPISODES
         assert lay.classes == ((2, N_MAX) if many else None), episodes
         assert lay.class_shares == (pool.CLASS_SHARES if many else None)
-        assert lay.lanes == pool.default_lanes(episodes, 2 if many else 1)
+        # with classes one width, the widest (each width compiles a pass of two iterations)
+        assert lay.lanes == (pool.default_lanes(episodes, 2)[:1] if many else pool.default_lanes(episodes))
         pool.check_classes(lay.classes, st_)  # a split run_pool takes
-    # the bench's batches: classes at 500 and 2000, none at 50 (docs/jax.md, "Horizon classes")
+    # the bench's batches: classes at 2000, none at 50 and 500 (docs/jax.md, "Horizon classes")
     got = [pool.evaluator_layout(b, 2, N_MAX).classes for b in (50, 500, 2000)]
-    assert got == [None, (2, N_MAX), (2, N_MAX)]
+    assert got == [None, None, (2, N_MAX)]
     assert pool.evaluator_layout(5000, N_MAX, N_MAX).classes is None  # one horizon: nothing to split
 
 

@@ -210,23 +210,27 @@ def tuner(individuals: int, seed: int, overrides: dict | None = None) -> dict:
     train = load_scenario(SC / "paper_train.toml")
     thresholds, larges = draw_population(individuals, seed).T
     rules = [robot.with_rule(t, int(h)).horizon_rule for t, h in zip(thresholds, larges, strict=True)]
-    # through the pool of lanes, sharing steps, as the tuner's JAX evaluator runs them
+    # through the pool of lanes, sharing steps, as the tuner's JAX evaluator runs them (with
+    # its horizon classes where a device has many episodes: pool.evaluator_layout)
     from vhmpc_jax.loop import pool
 
+    lay = pool.evaluator_layout(individuals, robot.horizon_min, robot.horizon_max)
     eps = batched.run_scenarios(
         robot,
         [(train, None, False)] * individuals,
         capacity=CAPACITY,
         solver=jaxmpc.Options(n_max=robot.horizon_max, **(overrides or {})),
         rules=[(r.k, r.large_per_size) for r in rules],
-        lanes=pool.default_lanes(individuals),
+        lanes=lay.lanes,
         share=True,
+        classes=lay.classes,
+        class_shares=lay.class_shares,
     )
     ip = [
         run_episode(train, robot.with_rule(t, int(h)), ControllerSpec(None)).summary
         for t, h in zip(thresholds, larges, strict=True)
     ]
-    out = {"individuals": individuals, "seed": seed}
+    out = {"individuals": individuals, "seed": seed, "horizon_classes": lay.classes}
     for key in ("real_time_fun", "safe_fun"):
         a = [s[key] for s in ip]
         b = [e.summary[key] for e in eps]

@@ -633,8 +633,10 @@ def run_scenarios(
     solver: jaxmpc.Options | None = None,
     rules: list[tuple[float, float]] | None = None,
     mode: str = "fixed",
-    lanes: int | None = None,
+    lanes: int | tuple[int, ...] | None = None,
     share: bool = False,
+    classes: tuple[int, ...] | None = None,
+    class_shares: tuple[float, ...] | None = None,
 ) -> list:
     """Run (scenario, horizon, cbf) jobs in one batched call; returns reference Episodes.
 
@@ -642,7 +644,8 @@ def run_scenarios(
     ``mode`` is the plant mode (the real-time mode advances by the timing model's τ(N));
     ``lanes``: through that many lanes of :mod:`vhmpc_jax.loop.pool` (the tuner's JAX
     evaluator) instead of one lockstep batch; ``share``: that pool shares the steps the
-    jobs' horizon choices have in common (as the tuner's evaluator does).
+    jobs' horizon choices have in common (as the tuner's evaluator does); ``classes``,
+    ``class_shares``: that pool's horizon classes (:func:`vhmpc_jax.loop.pool.run_pool`).
     """
     capacity = capacity or max(1, max(len(s.obstacles) for s, _, _ in jobs))
     st = static_for(robot, max(s.time_limit for s, _, _ in jobs), mode, solver)
@@ -654,7 +657,8 @@ def run_scenarios(
     else:
         from vhmpc_jax.loop import pool
 
-        trace = pool.make_pool_runner(robot, st, lanes, share)(jax.tree.map(jnp.asarray, stack(params)))
+        run = pool.make_pool_runner(robot, st, lanes, share, classes=classes, class_shares=class_shares)
+        trace = run(jax.tree.map(jnp.asarray, stack(params)))
     return [to_episode(trace, i, s, robot, n, cbf, mode) for i, (s, n, cbf) in enumerate(jobs)]
 
 

@@ -78,10 +78,13 @@ CORRECTION_SHARE = 32
 CLASS_LANES = 1.5
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
-# CLASS_SHARES of the lanes. Side by side on 2026-12-21 they gave about 1.2x the
-# episodes/s at 500 and 2000 episodes (250 and 1,000 per device) and 0.71x at 50, with
-# 12-20 s more compilation (docs/jax.md, "Horizon classes")
-CLASS_EPISODES = 200
+# CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
+# iterations). Side by side on 2026-12-21, narrowed as usual, they gave about 1.2x the
+# episodes/s at 500 and 2000 episodes (250 and 1,000 per device) and about 0.83x at 50,
+# but compiled in 12-30 s more than the unclassed pool (over 60 s in a slow spell). At one
+# width they compile in about the unclassed pool's time; at 1,000 episodes per device they
+# ran as fast as narrowed, at 250 slower (docs/jax.md, "Horizon classes")
+CLASS_EPISODES = 500
 CLASS_SHARES = (2.0, 1.0)
 
 # Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
@@ -956,11 +959,12 @@ class Layout(NamedTuple):
 def evaluator_layout(episodes: int, n_min: int, n_max: int) -> Layout:
     """The evaluator's pool for ``episodes`` episodes of horizons ``n_min``..``n_max``
     (the tuner's JAX evaluator and the bench): on a CPU with at least CLASS_EPISODES
-    episodes per device, the horizon classes (n_min, n_max) split by CLASS_SHARES, at
-    :func:`default_lanes` for two classes; otherwise no classes, at :func:`default_lanes`."""
+    episodes per device, the horizon classes (n_min, n_max) split by CLASS_SHARES, at the
+    widest of :func:`default_lanes` for two classes (one width: each width compiles a pass
+    of two iterations); otherwise no classes, at :func:`default_lanes`."""
     each = -(-episodes // len(jax.devices()))
     if jax.default_backend() == "cpu" and each >= CLASS_EPISODES and n_min < n_max:
-        return Layout(default_lanes(episodes, 2), (n_min, n_max), CLASS_SHARES)
+        return Layout(default_lanes(episodes, 2)[:1], (n_min, n_max), CLASS_SHARES)
     return Layout(default_lanes(episodes), None, None)
 
 
