@@ -211,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         metavar="N1,N2,...",
         help="the pool's horizon classes at every batch, increasing to the robot's largest horizon, "
         "e.g. 2,20, or none (vhmpc_jax.loop.pool.run_pool; default: the evaluator's, "
-        "vhmpc_jax.loop.pool.evaluator_layout: 2,20 split 2:1 where a device has at least "
-        "pool.CLASS_EPISODES episodes, else none)",
+        "vhmpc_jax.loop.pool.evaluator_layout: 2,20 split 2:1 at one width where a device has "
+        "at least pool.CLASS_EPISODES episodes, else none; given, they are narrowed as usual)",
     )
     ap.add_argument(
         "--class-shares",
