@@ -79,12 +79,11 @@ CLASS_LANES = 1.5
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
 # CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
-# iterations). Side by side on 2026-12-21, narrowed as usual, they gave about 1.2x the
-# episodes/s at 500 and 2000 episodes (250 and 1,000 per device) and about 0.83x at 50,
-# but compiled in 12-30 s more than the unclassed pool (over 60 s in a slow spell). At one
-# width they compile in about the unclassed pool's time; at 1,000 episodes per device they
-# ran as fast as narrowed, at 250 slower (docs/jax.md, "Horizon classes")
-CLASS_EPISODES = 500
+# iterations; narrowed, they compiled in 12-30 s more than the unclassed pool, over 60 s in
+# a slow spell). At one width, side by side against the unclassed pool on the bench's
+# populations (2026-12-21, docs/jax.md, "Horizon classes"): slower at 500 and 950 episodes
+# per device (about 0.85x and 0.89x), faster at 1,000, 1,250 and 2,000 (about 1.1-1.4x)
+CLASS_EPISODES = 1000
 CLASS_SHARES = (2.0, 1.0)
 
 # Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
