@@ -1,6 +1,6 @@
 """The deploy loop against the simulated robot while other processes burn the CPU.
 
-    python -m experiments.deploy_under_load [--burners 3] [--runs 3] [--scales 10,5] [--out DIR]
+    python -m experiments.deploy_under_load [--burners 3] [--runs 3] [--scales 10,5] [--impair] [--out DIR]
 
 ``--time-scale K`` runs the robot's clock K times faster than the wall clock, so a stall
 of the host (a busy CI machine) costs K times as much robot time: a solve longer than the
@@ -18,7 +18,9 @@ import argparse
 import csv
 import json
 import multiprocessing as mp
+import os
 import secrets
+import signal
 import socket
 import subprocess
 import sys
@@ -27,6 +29,7 @@ import time
 from pathlib import Path
 
 from vhmpc_jax.config import CONFIG_DIR
+from vhmpc_jax.robot_sim import wait_listening
 
 ROBOT = str(CONFIG_DIR / "robot" / "paper_real.toml")
 SCENARIO = str(CONFIG_DIR / "scenarios" / "paper_real.toml")
@@ -44,7 +47,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_once(scale: str, d: Path) -> dict:
+def run_once(
+    scale: str,
+    d: Path,
+    impair: tuple[str, ...] = (),
+    stall_s: float = 0.0,
+    stall_every_s: float = 2.0,
+    stall_sim: bool = False,
+) -> dict:
     d.mkdir(parents=True, exist_ok=True)
     key = d / "link.key"
     key.write_text(secrets.token_bytes(32).hex())  # a fresh link key per run
@@ -52,17 +62,31 @@ def run_once(scale: str, d: Path) -> dict:
     sim = subprocess.Popen(
         [sys.executable, "-m", "vhmpc_jax.robot_sim", "--port", str(port), "--scenario", SCENARIO,
          "--key-file", str(key), "--time-scale", scale, "--duration", str(600 / float(scale)),
-         "--stats", str(d / "sim.json")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+         "--stats", str(d / "sim.json"), *impair],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        time.sleep(0.8)  # bound its socket
-        run = subprocess.run(
+        wait_listening(sim)
+        t0 = time.monotonic()
+        ctl = subprocess.Popen(
             [sys.executable, "-m", "vhmpc_jax.deploy", "--robot", ROBOT, "--scenario", SCENARIO,
              "--link", f"udp://127.0.0.1:{port}", "--key-file", str(key), "--log", str(d / "log"),
              "--time-scale", scale],
-            capture_output=True, text=True, timeout=600,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
+        stalls = 0
+        while ctl.poll() is None:
+            if stall_s > 0 and (d / "log" / "deploy.csv").exists():  # driving: freeze it now and then
+                time.sleep(stall_every_s)
+                if ctl.poll() is None:
+                    frozen = sim if stall_sim else ctl
+                    os.kill(frozen.pid, signal.SIGSTOP)
+                    time.sleep(stall_s)
+                    os.kill(frozen.pid, signal.SIGCONT)
+                    stalls += 1
+            else:
+                time.sleep(0.05)
+        wall = time.monotonic() - t0
     finally:
         sim.terminate()
         sim.wait(timeout=30)
@@ -72,7 +96,9 @@ def run_once(scale: str, d: Path) -> dict:
         solves = [float(r["solve_ms"]) for r in csv.DictReader(fh) if float(r["solve_ms"]) > 0]
     return {
         "time_scale": float(scale),
-        "exit_code": run.returncode,
+        "exit_code": ctl.returncode,
+        "stalls": stalls,
+        "wall_s": round(wall, 1),
         "solves": summary["solves"],
         "overruns": summary["overruns"],
         "longest_solve_ms": round(max(solves), 1),
@@ -88,6 +114,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--burners", type=int, default=3, help="CPU-burning processes beside the run")
     ap.add_argument("--runs", type=int, default=3, help="runs per time scale")
     ap.add_argument("--scales", default="10,5", help="comma-separated --time-scale values")
+    ap.add_argument(
+        "--impair",
+        action="store_true",
+        help="10 %% loss and 30 ms latency, as the deploy tests' impaired run",
+    )
+    ap.add_argument(
+        "--stall-ms", type=float, default=0.0, help="freeze the controller (SIGSTOP) this long, wall ms"
+    )
+    ap.add_argument("--stall-sim", action="store_true", help="freeze the simulated robot instead")
+    ap.add_argument("--stall-every", type=float, default=2.0, help="wall seconds between the freezes")
     ap.add_argument("--out", type=Path, default=None, help="where the runs' logs and results.json go")
     args = ap.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="deploy-under-load-"))
@@ -98,13 +134,27 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for i in range(args.runs):
             for scale in args.scales.split(","):
-                r = run_once(scale.strip(), out / f"x{scale.strip()}_{i}")
+                impair = ("--loss", "0.1", "--latency-ms", "30", "--seed", str(3 + i)) if args.impair else ()
+                d = out / f"x{scale.strip()}_{i}"
+                r = run_once(scale.strip(), d, impair, args.stall_ms / 1e3, args.stall_every, args.stall_sim)
                 print(json.dumps(r), flush=True)
                 results.append(r)
     finally:
         for b in burners:
             b.terminate()
-    (out / "results.json").write_text(json.dumps({"burners": args.burners, "runs": results}, indent=1))
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "burners": args.burners,
+                "impair": args.impair,
+                "stall_ms": args.stall_ms,
+                "stall_every_s": args.stall_every,
+                "stall_sim": args.stall_sim,
+                "runs": results,
+            },
+            indent=1,
+        )
+    )
     print(f"-> {out / 'results.json'}")
     return 0
 

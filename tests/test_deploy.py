@@ -1,13 +1,20 @@
 """Deploy: the protocol (Python and the firmware's C), the simulated robot and the controller.
 
 Everything runs on loopback UDP with real sockets and real subprocesses; every wait is
-bounded. Most closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the
-wall clock: 60 s of the real-world scenario in about 6 s); latency, the watchdog and the
-controller's keepalive are in robot time on both sides. The runs that must reach the goal
-without touching an obstacle use ``--time-scale 5`` (GOAL_SCALE): at 10 a 90 ms stall of a
-busy test machine (measured in a default suite, 2026-12-19) is 0.9 s of robot time, an
-overrun of almost two periods on an old command, which once took the robot 8 mm into an
-obstacle's collision tolerance; at 5 such a stall stays inside one period.
+bounded, and no test assumes how fast a process starts: the simulated robot says when its
+socket is bound, and the tests count from the controller's first command or its first
+logged cycle (STARTUP_S bounds each wait). A clean CI run (2026-12-21, the suite 2.3 times
+as long as on the development machine) broke every test that slept a fixed 0.8 to 3 s.
+
+Most closed-loop runs use ``--time-scale 10`` (the robot's clock ten times the wall clock:
+60 s of the real-world scenario in about 6 s); latency, the watchdog and the controller's
+keepalive are in robot time on both sides. The runs that must reach the goal without
+touching an obstacle use ``--time-scale 2`` (GOAL_SCALE), because the scale multiplies
+every stall of a busy host: a frozen robot process delays its telemetry, and the
+controller steers on an old pose for that long in robot time. At 5 the same CI run took
+the impaired robot 12 mm into an obstacle (the tolerance is 5 mm). Freezing the simulated
+robot for 300 ms every second (``python -m experiments.deploy_under_load --stall-sim``)
+left 1.8 and 12.4 mm of clearance at 5 and 20.5 mm at 2, as much as with no freezes.
 """
 
 from __future__ import annotations
@@ -30,6 +37,8 @@ from hypothesis import strategies as st
 from vhmpc_jax.config import ConfigError
 from vhmpc_jax.deploy import golden
 from vhmpc_jax.deploy import protocol as P
+from vhmpc_jax.deploy.log import COLUMNS
+from vhmpc_jax.robot_sim import wait_listening
 
 ROOT = Path(__file__).resolve().parent.parent
 ESP32 = ROOT / "hardware" / "esp32"
@@ -133,7 +142,11 @@ def _key_file(tmp_path) -> str:
     return str(path)
 
 
-GOAL_SCALE = "5"  # the --time-scale of the runs that must reach the goal (see the module notes)
+GOAL_SCALE = "2"  # the --time-scale of the runs that must reach the goal (see the module notes)
+# The most a process may take to start: the controller imports CasADi and builds an IPOPT
+# solver for every horizon before its first command; the CI machine, with the suite's
+# other worker compiling beside it, has taken more than 1.5 s for that (2026-12-21).
+STARTUP_S = 120.0
 
 
 def _sim(port, key_file, tmp_path, *extra, duration=60.0, scale="10"):
@@ -142,7 +155,7 @@ def _sim(port, key_file, tmp_path, *extra, duration=60.0, scale="10"):
     cmd += ["--key-file", key_file, "--time-scale", scale, "--duration", str(duration), "--stats", str(stats)]
     cmd += list(extra)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.8)  # bound its socket
+    wait_listening(proc, within=STARTUP_S)  # its socket is bound: datagrams from now on arrive
     return proc, stats
 
 
@@ -158,6 +171,22 @@ def _stop(proc) -> None:
     proc.wait(timeout=30)
 
 
+def _what_happened(run, log: Path, stats: Path) -> str:
+    """A failed run's story: the controller's stderr and counters, the robot's own counters."""
+    parts = [run.stderr.strip()]
+    for path in (log / "summary.json", stats):
+        parts.append(f"{path.name}: {path.read_text().strip() if path.exists() else 'missing'}")
+    if (log / "deploy.csv").exists():
+        rows = (log / "deploy.csv").read_text().splitlines()
+        solve = [
+            float(r.split(",")[COLUMNS.index("solve_ms")])
+            for r in rows[1:]
+            if r.count(",") == len(COLUMNS) - 1
+        ]
+        parts.append(f"{len(rows) - 1} cycles, longest solve {max(solve, default=0.0):.1f} ms")
+    return "\n".join(parts)
+
+
 @pytest.mark.parametrize("impair", [(), ("--loss", "0.1", "--latency-ms", "30", "--seed", "3")])
 def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
     key_file, port = _key_file(tmp_path), _free_port()
@@ -171,7 +200,7 @@ def test_deploy_drives_the_simulated_robot_to_the_goal(tmp_path, impair):
         )
     finally:
         _stop(sim)
-    assert run.returncode == 0, run.stderr
+    assert run.returncode == 0, _what_happened(run, tmp_path / "log", stats)
     assert "goal reached" in run.stdout
     summary = json.loads((tmp_path / "log" / "summary.json").read_text())
     rows = (tmp_path / "log" / "deploy.csv").read_text().splitlines()
@@ -218,25 +247,35 @@ def test_deploy_in_real_time_with_loss_and_latency_reaches_the_goal(tmp_path):
 
 
 def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):
+    # On the wall clock (--time-scale 1): the 300 ms watchdog against the sim's 20 ms physics
+    # tick, so a busy machine's scheduling stall of a few tens of ms does not decide the test.
     key_file, port = _key_file(tmp_path), _free_port()
-    sim, stats = _sim(port, key_file, tmp_path, duration=6.0)
+    sim, stats = _sim(port, key_file, tmp_path, duration=STARTUP_S + 60.0, scale="1")
+    log = tmp_path / "log"
     ctl = subprocess.Popen(
-        _deploy(port, key_file, tmp_path / "log"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _deploy(port, key_file, log, scale="1"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
+
+    def driving():  # two cycles that commanded motion (the CSV is flushed every cycle)
+        text = (log / "deploy.csv").read_text() if (log / "deploy.csv").exists() else ""
+        rows = [r.split(",") for r in text.splitlines()[1:]]
+        v = COLUMNS.index("v")
+        return ctl.poll() is not None or sum(len(r) == len(COLUMNS) and float(r[v]) != 0.0 for r in rows) >= 2
+
     try:
-        time.sleep(3.0)  # driving by now (about 20 s of robot time)
+        _wait(driving, "the robot driving", timeout=STARTUP_S)
         assert ctl.poll() is None
         ctl.kill()
         killed_at = time.monotonic()
         ctl.wait(timeout=10)
-        sim.wait(timeout=30)
+        time.sleep(1.0)  # the watchdog's 300 ms, and then some
     finally:
         _stop(sim)
     s = json.loads(stats.read_text())
     assert s["watchdog_trips"] >= 1 and s["final_command"] == [0.0, 0.0]
-    # the last trip came after the kill, within the 300 ms (robot clock, 30 ms wall) watchdog
-    # plus a few 2 ms (wall) physics ticks
-    assert 0.0 <= s["last_watchdog_trip_monotonic"] - killed_at <= 0.3 / 10 + 0.02
+    # the last trip came after the kill, within the 300 ms watchdog, one 20 ms physics tick
+    # and 30 ms for the scheduler of a busy machine
+    assert 0.0 <= s["last_watchdog_trip_monotonic"] - killed_at <= 0.3 + 0.02 + 0.03
 
 
 class FakeRobot:
@@ -252,17 +291,29 @@ class FakeRobot:
         self.seq = P.Sequence()
 
     def pump(self, seconds: float, reply=None) -> None:
+        """Receive (and answer) commands for ``seconds`` counted from the controller's first."""
+        self.pump_until(lambda r: r.commands, reply, "the controller's first command")
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            try:
-                data, addr = self.sock.recvfrom(2048)
-            except TimeoutError:
-                continue
-            self.peer = addr
-            self.commands.append((time.monotonic(), P.decode_command(KEY, data)))
-            if reply is not None:
-                for packet in reply(self):
-                    self.sock.sendto(packet, addr)
+            self._receive(reply)
+
+    def pump_until(self, cond, reply, what: str, within: float = STARTUP_S) -> None:
+        end = time.monotonic() + within
+        while not cond(self):
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out after {within:.0f} s waiting for {what}")
+            self._receive(reply)
+
+    def _receive(self, reply) -> None:
+        try:
+            data, addr = self.sock.recvfrom(2048)
+        except TimeoutError:
+            return
+        self.peer = addr
+        self.commands.append((time.monotonic(), P.decode_command(KEY, data)))
+        if reply is not None:
+            for packet in reply(self):
+                self.sock.sendto(packet, addr)
 
     def telemetry(self, x=0.0, y=0.0, theta=0.0, seq=None) -> bytes:
         return P.encode_telemetry(KEY, P.Telemetry(seq or self.seq(), 0, x, y, theta, 0.0, 0.0, 0, 1))
@@ -326,14 +377,46 @@ def test_sigint_sends_zero_commands_and_exits_cleanly(tmp_path):
     robot = FakeRobot()
     args = _deploy(robot.port, _key_file(tmp_path), tmp_path / "log")
     ctl = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    robot.pump(1.5, lambda r: [r.telemetry()])
-    assert any(c.v != 0.0 for _, c in robot.commands)
+    moving = lambda r: any(c.v != 0.0 for _, c in r.commands)  # noqa: E731
+    robot.pump_until(moving, lambda r: [r.telemetry()], "a moving command")
     ctl.send_signal(signal.SIGINT)
     robot.pump(1.0)
     _, err = ctl.communicate(timeout=30)
     assert ctl.returncode == 130 and "interrupted by SIGINT" in err
     last = [c for _, c in robot.commands[-3:]]
     assert all(c.v == 0.0 and c.omega == 0.0 and c.flags & P.Flag.HOLD for c in last)
+
+
+def test_a_stalled_simulated_robot_replays_the_commands_at_their_arrival_times(tmp_path):
+    # 0.08 m/s for 0.6 s, then hold, on the wall clock; the robot's process is frozen from
+    # 0.1 s to 0.8 s, across the switch. Firmware that never stalled drives 0.048 m. A robot
+    # that took what queued up only after the freeze would drive 0.032 m (0.1 s, then its
+    # 300 ms watchdog), or 0.008 m if it applied the queue at once.
+    key_file, port = _key_file(tmp_path), _free_port()
+    sim, stats = _sim(port, key_file, tmp_path, duration=STARTUP_S, scale="1")
+    seq = P.Sequence()
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            t0, frozen = time.monotonic(), None
+            while (t := time.monotonic() - t0) < 1.2:
+                flags = P.Flag.HOLD if t >= 0.6 else 0
+                s.sendto(P.encode_command(KEY, P.Command(seq(), 0, 0.08, 0.0, flags)), ("127.0.0.1", port))
+                if frozen is None and t >= 0.1:
+                    os.kill(sim.pid, signal.SIGSTOP)
+                    frozen = True
+                elif frozen and t >= 0.8:
+                    os.kill(sim.pid, signal.SIGCONT)
+                    frozen = False
+                time.sleep(0.02)
+            time.sleep(0.2)
+    finally:
+        os.kill(sim.pid, signal.SIGCONT)
+        _stop(sim)
+    st_ = json.loads(stats.read_text())
+    driven = float(np.hypot(*st_["final_pose"][:2]))  # from the scenario's start at the origin
+    # one 20 ms physics tick and a few ms of the sender's own timing, at 0.08 m/s
+    assert driven == pytest.approx(0.048, abs=0.08 * 0.03), st_
+    assert st_["watchdog_trips"] == 0  # the replayed commands kept the watchdog fed
 
 
 def test_simulated_robot_rejects_forged_replayed_and_malformed_commands(tmp_path):
@@ -400,8 +483,11 @@ def test_an_external_pose_stream_replaces_the_telemetry_pose(tmp_path):
         )
         return [r.telemetry(0.0, 0.0, 0.0)]
 
+    def driven(r):  # a few cycles driven on the localiser's pose
+        return sum(c.v != 0.0 and not c.flags & P.Flag.HOLD for _, c in r.commands) >= 3
+
     try:
-        robot.pump(1.5, reply)
+        robot.pump_until(driven, reply, "three moving commands")
     finally:
         ctl.send_signal(signal.SIGINT)
         ctl.communicate(timeout=30)
@@ -452,7 +538,7 @@ def test_ros_link_speaks_rosbridge_over_a_websocket():
 
 
 def test_deploy_drives_a_robot_through_rosbridge_to_the_goal(tmp_path):
-    """The deploy CLI with --link ros:// against the rosbridge stand-in's unicycle, 5× robot time."""
+    """The deploy CLI with --link ros:// against the rosbridge stand-in's unicycle, at GOAL_SCALE."""
     from rosbridge_stand_in import RosbridgeStandIn
 
     from vhmpc_jax.config import load_robot, load_scenario

@@ -13,6 +13,7 @@ faster than the wall clock: latency, motion and the watchdog are all in robot ti
 accelerated run sees what the real robot would (a controller that stalls for 300 ms of
 robot time is stopped by the watchdog, whatever the scale). On SIGINT/SIGTERM, or after
 ``--duration`` wall seconds, it writes its counters as one JSON line (and to ``--stats``).
+Once its socket is bound it prints ``listening on HOST:PORT`` to stderr.
 """
 
 from __future__ import annotations
@@ -20,8 +21,11 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import select
 import signal
 import socket
+import struct
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -91,10 +95,90 @@ class _Delayed:
     addr: tuple = field(compare=False)
 
 
+SO_TIMESTAMPNS = 35  # Linux's socket option: the kernel's receive time of each datagram
+
+
+def _timestamps_on(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram with its arrival time (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    return True
+
+
+def _receive_all(sock: socket.socket, now: float) -> list[tuple[bytes, tuple, float]]:
+    """Every waiting datagram with its arrival time on the monotonic clock.
+
+    The kernel's stamp where there is one (it is on the real-time clock, so it is moved
+    by the clocks' current offset), else ``now``; never later than ``now``.
+    """
+    got = []
+    offset = time.time() - time.monotonic()
+    while True:
+        try:
+            data, anc, _, addr = sock.recvmsg(2048, socket.CMSG_SPACE(16))
+        except BlockingIOError:
+            return got
+        arrived = now
+        for level, kind, payload in anc:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(payload) >= 16:
+                sec, nsec = struct.unpack("qq", payload[:16])
+                if sec > 0:
+                    arrived = min(now, sec + nsec * 1e-9 - offset)
+        got.append((data, addr, arrived))
+
+
+def _deliver(pending: list, until: float, receive, fw: Firmware, sock: socket.socket, peer):
+    """Hand the firmware every command, and the link every telemetry packet, due by ``until``."""
+    while pending and pending[0].due <= until:
+        item = heapq.heappop(pending)
+        direction, addr = item.addr
+        if direction == "in":
+            cmd = receive(item.data)
+            if cmd is not None:
+                fw.apply(cmd, item.due)
+                peer = addr
+        else:
+            try:
+                sock.sendto(item.data, addr)
+            except OSError:
+                pass
+    return peer
+
+
 def _clearance(scenario, robot, x) -> float:
     if not scenario.obstacles:
         return float("inf")
     return float(distances(scenario.obstacles, x[:2]).min()) - robot.robot_radius
+
+
+LISTENING = "listening on "
+
+
+def wait_listening(proc: subprocess.Popen, within: float = 60.0) -> None:
+    """Block until the robot_sim subprocess ``proc`` (stderr piped, text mode) is listening.
+
+    A robot started beside a test or a script binds its socket only after its imports (a
+    second or more on a busy machine); datagrams sent before that are lost. Raises
+    RuntimeError, with what the process printed, if it exits or stays silent ``within`` s.
+    """
+    end = time.monotonic() + within
+    seen = []
+    while (left := end - time.monotonic()) > 0:
+        ready, _, _ = select.select([proc.stderr], [], [], left)
+        line = proc.stderr.readline() if ready else ""
+        if line.startswith(LISTENING):
+            return
+        if line:
+            seen.append(line)
+        elif proc.poll() is not None:
+            break
+    proc.kill()
+    proc.wait(timeout=30)
+    said = "".join(seen).strip() or "nothing"
+    raise RuntimeError(
+        f"robot_sim was not listening within {within:.0f} s (exit code {proc.returncode}); it printed: {said}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,6 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((args.host, args.port))
     sock.setblocking(False)
+    _timestamps_on(sock)
+    # one line once the socket is bound: a script (or a test) starts sending after it
+    print(f"{LISTENING}{args.host}:{sock.getsockname()[1]}", file=sys.stderr, flush=True)
     x = np.asarray(scenario.start, float)
     # the true clearance (the robot's own pose, every physics tick): what a bumper would feel
     min_clearance = _clearance(scenario, robot, x)
@@ -160,38 +247,25 @@ def main(argv: list[str] | None = None) -> int:
     next_tick = t0
     while not stop["now"] and (args.duration is None or time.monotonic() - t0 < args.duration):
         now = time.monotonic()
-        while True:  # incoming: impair, then (maybe later) the firmware's handling
-            try:
-                data, addr = sock.recvfrom(2048)
-            except BlockingIOError:
-                break
+        for data, addr, arrived in _receive_all(sock, now):  # incoming: impair, then (maybe later) handle
             counts["commands_in"] += 1
             if rng.random() < args.loss:
                 counts["lost_in"] += 1
                 continue
             order += 1
-            heapq.heappush(pending, _Delayed(now + delay_wall, order, data, ("in", addr)))
-        while pending and pending[0].due <= now:
-            item = heapq.heappop(pending)
-            direction, addr = item.addr
-            if direction == "in":
-                cmd = receive(item.data)
-                if cmd is not None:
-                    fw.apply(cmd, now)
-                    peer = addr
-            else:
-                try:
-                    sock.sendto(item.data, addr)
-                except OSError:
-                    pass
-        fw.tick(now)
-        if now >= next_tick:
+            heapq.heappush(pending, _Delayed(arrived + delay_wall, order, data, ("in", addr)))
+        # The robot's time advances tick by tick to now, each tick first taking what was due
+        # by then. After a stall of this process (a busy host), the ticks it missed replay
+        # the commands at their kernel arrival times, as firmware that never stalled would
+        # have; only the telemetry of those ticks goes out late.
+        while next_tick <= now:
+            peer = _deliver(pending, next_tick, receive, fw, sock, peer)
+            fw.tick(next_tick)
             x = rk4_step(NUMPY, x, np.array([fw.v, fw.omega]), dt_wall * scale)
-            next_tick += dt_wall
             min_clearance = min(min_clearance, _clearance(scenario, robot, x))
             if peer is not None:
                 noise = rng.normal(0.0, args.pose_noise, 3) if args.pose_noise > 0 else np.zeros(3)
-                robot_us = int((now - t0) * scale * 1e6)
+                robot_us = int((next_tick - t0) * scale * 1e6)
                 tel = P.Telemetry(
                     seq(),
                     robot_us,
@@ -206,10 +280,10 @@ def main(argv: list[str] | None = None) -> int:
                     counts["lost_out"] += 1
                 else:
                     order += 1
-                    heapq.heappush(
-                        pending,
-                        _Delayed(now + delay_wall, order, P.encode_telemetry(key, tel), ("out", peer)),
-                    )
+                    packet = P.encode_telemetry(key, tel)
+                    heapq.heappush(pending, _Delayed(next_tick + delay_wall, order, packet, ("out", peer)))
+            next_tick += dt_wall
+        peer = _deliver(pending, now, receive, fw, sock, peer)
         time.sleep(max(0.0, min(next_tick, pending[0].due if pending else next_tick) - time.monotonic()))
     sock.close()
     stats = {

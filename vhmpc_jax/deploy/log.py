@@ -3,7 +3,9 @@
 The MCAP file (written with the ``mcap`` library, JSON messages with a JSON schema) opens
 in Foxglove and other MCAP tools: topic ``/vhmpc/cycle`` holds the rows below, topic
 ``/vhmpc/summary`` the run's outcome and counters. ``python -m experiments.fig10 --log
-DIR`` draws the CSV like the paper's Fig. 10.
+DIR`` draws the CSV like the paper's Fig. 10. The CSV is flushed after every row, so a
+controller that crashes or is killed leaves every cycle it ran; the MCAP file is complete
+only after a clean exit.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class DeployLog:
     def write(self, row: dict) -> None:
         row = {c: row.get(c, "") for c in COLUMNS}
         self._csv.writerow(row)
+        self._csv_file.flush()  # once a cycle: a controller that is killed leaves its rows
         ns = time.time_ns()
         self._mcap.add_message(self._cycle, log_time=ns, publish_time=ns, data=json.dumps(row).encode())
 
