@@ -13,8 +13,9 @@ touching an obstacle use ``--time-scale 2`` (GOAL_SCALE), because the scale mult
 every stall of a busy host: a frozen robot process delays its telemetry, and the
 controller steers on an old pose for that long in robot time. At 5 the same CI run took
 the impaired robot 12 mm into an obstacle (the tolerance is 5 mm). Freezing the simulated
-robot for 300 ms every second (``python -m experiments.deploy_under_load --stall-sim``)
-left 1.8 and 12.4 mm of clearance at 5 and 20.5 mm at 2, as much as with no freezes.
+robot for 300 ms every second (``python -m experiments.deploy_under_load --stall-sim``,
+docs/measurements.md) left 11.1, -9.3 and -15.6 mm of clearance at 5 and 19.8 to 20.9 mm
+at 2, as much as with no freezes.
 """
 
 from __future__ import annotations
