@@ -14,6 +14,11 @@ accelerated run sees what the real robot would (a controller that stalls for 300
 robot time is stopped by the watchdog, whatever the scale). On SIGINT/SIGTERM, or after
 ``--duration`` wall seconds, it writes its counters as one JSON line (and to ``--stats``).
 Once its socket is bound it prints ``listening on HOST:PORT`` to stderr.
+
+The physics advance tick by tick, each tick first taking the commands due by then, with
+each command's kernel arrival time (Linux): if this process is held up (a busy host), the
+ticks it missed replay the commands as firmware that never stalled would have run them,
+and only their telemetry leaves late (docs/deploy.md, "A simulated robot").
 """
 
 from __future__ import annotations
