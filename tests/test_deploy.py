@@ -588,13 +588,16 @@ def test_sigint_over_rosbridge_leaves_a_zero_twist(tmp_path):
                "--link", f"ros://127.0.0.1:{bridge.port}?pose=/odom&pose_type=nav_msgs/Odometry",
                "--time-scale", "10"]  # fmt: skip
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        _wait(lambda: bridge.command[0] > 0.05 or proc.poll() is not None, "the robot moving", timeout=60)
+        _wait(
+            lambda: bridge.command[0] > 0.05 or proc.poll() is not None, "the robot moving", timeout=STARTUP_S
+        )
         assert proc.poll() is None and bridge.command[0] > 0.05  # interrupted while driving
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
-        time.sleep(0.2)
         assert proc.returncode == 130, (proc.returncode, err)
-        assert bridge.command == (0.0, 0.0)
-        assert bridge.seen("unadvertise", "/cmd_vel")
+        # the stand-in's server thread takes the last messages in its own time
+        _wait(
+            lambda: bridge.command == (0.0, 0.0) and bridge.seen("unadvertise", "/cmd_vel"), "the zero twist"
+        )
     finally:
         bridge.close()
