@@ -1,15 +1,18 @@
 """The deploy loop against the simulated robot while other processes burn the CPU.
 
-    python -m experiments.deploy_under_load [--burners 3] [--runs 3] [--scales 10,5] [--impair] [--out DIR]
+    python -m experiments.deploy_under_load [--burners 3] [--runs 3] [--scales 10,5] [--impair]
+        [--stall-ms MS [--stall-every S] [--stall-sim]] [--out DIR]
 
 ``--time-scale K`` runs the robot's clock K times faster than the wall clock, so a stall
 of the host (a busy CI machine) costs K times as much robot time: a solve longer than the
 wall period T/K is an overrun, and the robot drives on an old command meanwhile. This
 runs ``vhmpc_jax.robot_sim`` and ``vhmpc_jax.deploy`` on loopback (the real-world scenario
-and robot) at each scale while ``--burners`` processes spin, and prints per run the exit
-code, overruns, the longest solve and the robot's true minimum clearance over every
-physics tick. It is why the deploy tests that must reach the goal run at 5x, not 10x
-(tests/test_deploy.py).
+and robot) at each scale while ``--burners`` processes spin, optionally with the impaired
+test's loss and latency (``--impair``) and with the controller, or with ``--stall-sim`` the
+robot, frozen (SIGSTOP) for ``--stall-ms`` every ``--stall-every`` seconds once it drives.
+It prints per run the exit code, overruns, the longest solve and the robot's true minimum
+clearance over every physics tick. It is why the deploy tests that must reach the goal
+run at 2x (tests/test_deploy.py, module notes).
 """
 
 from __future__ import annotations

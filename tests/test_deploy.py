@@ -20,6 +20,7 @@ at 2, as much as with no freezes.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -38,7 +39,6 @@ from hypothesis import strategies as st
 from vhmpc_jax.config import ConfigError
 from vhmpc_jax.deploy import golden
 from vhmpc_jax.deploy import protocol as P
-from vhmpc_jax.deploy.log import COLUMNS
 from vhmpc_jax.robot_sim import wait_listening
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -172,19 +172,22 @@ def _stop(proc) -> None:
     proc.wait(timeout=30)
 
 
+def _cycles(log: Path) -> list[dict]:
+    """deploy.csv's complete rows (the controller may be writing its last one)."""
+    if not (log / "deploy.csv").exists():
+        return []
+    with open(log / "deploy.csv", newline="") as fh:
+        return [r for r in csv.DictReader(fh) if None not in r.values()]
+
+
 def _what_happened(run, log: Path, stats: Path) -> str:
     """A failed run's story: the controller's stderr and counters, the robot's own counters."""
     parts = [run.stderr.strip()]
     for path in (log / "summary.json", stats):
         parts.append(f"{path.name}: {path.read_text().strip() if path.exists() else 'missing'}")
-    if (log / "deploy.csv").exists():
-        rows = (log / "deploy.csv").read_text().splitlines()
-        solve = [
-            float(r.split(",")[COLUMNS.index("solve_ms")])
-            for r in rows[1:]
-            if r.count(",") == len(COLUMNS) - 1
-        ]
-        parts.append(f"{len(rows) - 1} cycles, longest solve {max(solve, default=0.0):.1f} ms")
+    rows = _cycles(log)
+    longest = max((float(r["solve_ms"]) for r in rows), default=0.0)
+    parts.append(f"{len(rows)} cycles, longest solve {longest:.1f} ms")
     return "\n".join(parts)
 
 
@@ -258,10 +261,7 @@ def test_killing_the_controller_stops_the_robot_within_the_watchdog(tmp_path):
     )
 
     def driving():  # two cycles that commanded motion (the CSV is flushed every cycle)
-        text = (log / "deploy.csv").read_text() if (log / "deploy.csv").exists() else ""
-        rows = [r.split(",") for r in text.splitlines()[1:]]
-        v = COLUMNS.index("v")
-        return ctl.poll() is not None or sum(len(r) == len(COLUMNS) and float(r[v]) != 0.0 for r in rows) >= 2
+        return ctl.poll() is not None or sum(float(r["v"]) != 0.0 for r in _cycles(log)) >= 2
 
     try:
         _wait(driving, "the robot driving", timeout=STARTUP_S)
@@ -493,8 +493,8 @@ def test_an_external_pose_stream_replaces_the_telemetry_pose(tmp_path):
         ctl.send_signal(signal.SIGINT)
         ctl.communicate(timeout=30)
         localiser.close()
-    rows = [line.split(",") for line in (tmp_path / "log" / "deploy.csv").read_text().splitlines()[1:]]
-    assert rows and all((float(r[1]), float(r[2])) == (0.5, 0.25) for r in rows)
+    rows = _cycles(tmp_path / "log")
+    assert rows and all((float(r["x"]), float(r["y"])) == (0.5, 0.25) for r in rows)
 
 
 def test_ros_link_speaks_rosbridge_over_a_websocket():

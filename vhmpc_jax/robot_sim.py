@@ -103,12 +103,10 @@ class _Delayed:
 SO_TIMESTAMPNS = 35  # Linux's socket option: the kernel's receive time of each datagram
 
 
-def _timestamps_on(sock: socket.socket) -> bool:
+def _timestamps_on(sock: socket.socket) -> None:
     """Ask the kernel to stamp each datagram with its arrival time (Linux only)."""
-    if not sys.platform.startswith("linux"):
-        return False
-    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    return True
+    if sys.platform.startswith("linux"):
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
 
 
 def _receive_all(sock: socket.socket, now: float) -> list[tuple[bytes, tuple, float]]:
