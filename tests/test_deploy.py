@@ -388,6 +388,17 @@ def test_sigint_sends_zero_commands_and_exits_cleanly(tmp_path):
     assert all(c.v == 0.0 and c.omega == 0.0 and c.flags & P.Flag.HOLD for c in last)
 
 
+def test_each_deploy_log_row_is_on_disk_before_the_next_cycle(tmp_path):
+    # what a killed controller leaves: every row written, without the log being closed
+    from vhmpc_jax.deploy.log import DeployLog
+
+    log = DeployLog(tmp_path)
+    for k in range(3):
+        log.write({"t": 0.5 * k, "v": 0.1, "omega": 0.0, "solve_ms": 4.0, "status": "solve_succeeded"})
+        assert [float(r["t"]) for r in _cycles(tmp_path)] == [0.5 * i for i in range(k + 1)]
+    log.close({"outcome": "test"})
+
+
 def test_a_stalled_simulated_robot_replays_the_commands_at_their_arrival_times(tmp_path):
     # 0.08 m/s for 0.6 s, then hold, on the wall clock; the robot's process is frozen from
     # 0.1 s to 0.8 s, across the switch. Firmware that never stalled drives 0.048 m. A robot
