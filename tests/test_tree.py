@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from experiments import tree_rate
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.loop.tree import EpisodeTree, TreePool
@@ -92,3 +95,19 @@ def test_pool_whose_worker_was_killed_says_so():
         pool.procs[0].join(timeout=30)
         with pytest.raises(RuntimeError, match=r"worker 0 died \(exit code -9\)"):
             pool.summaries([(0.9, 16)])
+
+
+def test_tree_rate_counts_every_step_of_its_episodes_once(tmp_path):
+    # experiments.tree_rate (docs/jax.md, "Large batches"): each step of the batch's
+    # episodes is either solved or read from a tree, and episodes in one worker share at
+    # least their common approach, so fewer steps are solved than the episodes hold
+    out = tmp_path / "tree_rate.json"
+    assert tree_rate.main(["--batches", "2,6", "--out", str(out)]) == 0
+    got = json.loads(out.read_text())["batches"]
+    for b, row in got.items():
+        assert row["steps_solved"] + row["steps_reused"] == row["steps_in_episodes"], b
+        assert row["episodes_per_s"] == pytest.approx(int(b) / row["seconds"])
+        assert 0 <= row["reached_goal"] <= int(b)
+    assert got["6"]["steps_solved"] < got["6"]["steps_in_episodes"]
+    with pytest.raises(SystemExit):
+        tree_rate.main(["--batches", "2,x"])

@@ -73,9 +73,11 @@ CPU_EPISODES_PER_LANE = 8
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
 # 64) before 2026-12-21 (docs/jax.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
-# Lanes of a pool with horizon classes against one without (default_lanes): 1.5, the
-# best of the splits measured at 500 and 2000 episodes (docs/jax.md)
-CLASS_LANES = 1.5
+# Lanes of a pool with horizon classes against one without (default_lanes): 1.0 since
+# 2026-12-24 (at 2,000 episodes 64 lanes per device ran 1.15x as fast as 96, at 10,000 as
+# fast; 1.5 before, the best of the splits measured at 500 and 2000 episodes on 2026-12-18,
+# with a pass that cost more per lane: docs/jax.md, "Large batches")
+CLASS_LANES = 1.0
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
 # CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
@@ -936,8 +938,8 @@ def default_lanes(episodes: int, classes: int = 1) -> tuple[int, ...]:
     (:func:`widths`; measured best there, docs/jax.md), elsewhere a quarter of the
     episodes, narrowed the same way (not measured); each a multiple of the device count.
     With ``classes`` > 1 horizon classes (:func:`run_pool`), CLASS_LANES times as many
-    (the short classes' lanes cost a fraction of a pass; measured best at 500 and 2000
-    episodes with two classes, docs/jax.md), each width at least ``classes`` per device."""
+    (measured at 2000 and 10,000 episodes with two classes, docs/jax.md), each width at
+    least ``classes`` per device."""
     n = len(jax.devices())
     each = -(-episodes // n)
     per = cpu_lanes(each) if jax.default_backend() == "cpu" else max(1, -(-episodes // (4 * n)))
