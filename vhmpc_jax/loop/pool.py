@@ -82,10 +82,12 @@ CLASS_LANES = 1.0
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
 # CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
 # iterations; narrowed, they compiled in 12-30 s more than the unclassed pool, over 60 s in
-# a slow spell). At one width, side by side against the unclassed pool on the bench's
-# populations (2026-12-21, docs/jax.md, "Horizon classes"): slower at 500 and 950 episodes
-# per device (about 0.85x and 0.89x), faster at 1,000, 1,250 and 2,000 (about 1.1-1.4x)
-CLASS_EPISODES = 1000
+# a slow spell). At one width (CLASS_LANES 1.0), side by side against the unclassed pool on
+# the bench's populations of seeds 0 and 1 (2026-12-24, docs/jax.md, "Large batches"):
+# slower at 25 episodes per device (0.85x, 0.91x), faster at 100 (1.03x, 1.08x), 250, 500
+# and 950 (1.05-1.26x). 1,000 from 2026-12-21 to 24, when the classes took 1.5 times the
+# lanes and ran slower at 500 and 950 per device (docs/jax.md, "Horizon classes")
+CLASS_EPISODES = 100
 CLASS_SHARES = (2.0, 1.0)
 
 # Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
