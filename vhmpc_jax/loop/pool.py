@@ -74,9 +74,10 @@ CPU_EPISODES_PER_LANE = 8
 # 64) before 2026-12-21 (docs/jax.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.0 since
-# 2026-12-24 (at 2,000 episodes 64 lanes per device ran 1.15x as fast as 96, at 10,000 as
-# fast; 1.5 before, the best of the splits measured at 500 and 2000 episodes on 2026-12-18,
-# with a pass that cost more per lane: docs/jax.md, "Large batches")
+# 2026-12-24 (on the family-26 EPYC, at 2,000 episodes 64 lanes per device ran 1.15-1.18x
+# as fast as 96 on three populations, at 10,000 about 0.97x; 1.5 before, the best of the
+# splits measured at 500 and 2000 episodes on 2026-12-18, with a pass that cost more per
+# lane: docs/jax.md, "Large batches")
 CLASS_LANES = 1.0
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
