@@ -1,6 +1,6 @@
 """Where one pass of the pool of lanes spends its time (docs/jax.md).
 
-    python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts]
+    python -m experiments.profile_pool [--lanes 8,16] [--passes 600] [--breakdown] [--parts] [--float32]
                                        [--inertia] [--trials] [--compare-trig]
                                        [--correction-widths 1,2,4,8] [--ends-widths 8,16,64]
                                        [--model-widths 4,8,16,64] [--ends-kernels]
@@ -40,6 +40,10 @@ where XLA did not fuse it into the value's producer). With ``--compare-trig``, t
 compiled a second time with ``jnp.sin``/``jnp.cos`` (XLA's calls of the C library) in
 place of :mod:`vhmpc_jax.trig`'s, and the two are timed in turn, three times each, in the
 one process (docs/jax.md, "Sine and cosine").
+Each pass timing also prints the iterate's float type and how many control steps the
+lanes ended over the last timed run. With ``--float32``, ``jax_enable_x64`` is turned off
+first, so the pass is traced in float32 (twice the elements per vector): a probe, since
+the interior point needs float64 to converge (docs/jax.md, "Large batches").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.
@@ -388,7 +392,15 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="a jaxmpc.Options field, as the bench's option (repeatable)",
     )
+    ap.add_argument(
+        "--float32",
+        action="store_true",
+        help="trace everything in float32 (jax_enable_x64 off; a probe of the vector width, not a "
+        "solver to run: its solves need float64 to reach the tolerance)",
+    )
     args = ap.parse_args(argv)
+    if args.float32:
+        jax.config.update("jax_enable_x64", False)
     try:
         robot, train, st = bench.training_setup(args.solver_option, batch_axis=batched.BATCH_AXIS)
     except ValueError as e:
@@ -398,7 +410,14 @@ def main(argv: list[str] | None = None) -> int:
         lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))
         passes = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
         best, lanes = per_pass(passes, p, lanes0, args.passes)
-        print(f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane", flush=True)
+        floats = (x for x in jax.tree.leaves(lanes) if jnp.issubdtype(x.dtype, jnp.floating))
+        kinds = sorted({str(x.dtype) for x in floats})
+        print(
+            f"{L} lanes: {best * 1e3:.3f} ms per pass, {best / L * 1e6:.1f} µs per lane "
+            f"({', '.join(kinds)}; control steps ended in the last run: "
+            f"{int(jnp.sum(lanes.c.steps - lanes0.c.steps))})",
+            flush=True,
+        )
         if args.compare_trig:
             libm = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
             poly, base = compare_trig(passes, libm, p, lanes0, args.passes)
