@@ -31,7 +31,7 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``curvature``: ``base`` takes RK4's Jacobian and its curvature in a stage Hessian in
   all five of y_k = (x_k, u_k), as before 2026-12-20's fifth session; ``new`` is the
   code as it is (since 2026-12-20's sixth session with the ``derivatives`` change too; the figures of
-  docs/jax.md's "RK4's curvature in three directions" compare it with 3b8c56d's code).
+  docs/speed.md's "RK4's curvature in three directions" compare it with 3b8c56d's code).
 - ``derivatives``: ``base`` takes RK4's Jacobian in five directions and the weighted
   step's Hessian in (θ, v, ω) apart from it, ``new`` both from one forward-over-forward
   pass in (θ, v, ω) (:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`).

@@ -15,7 +15,7 @@ sharing pool with its first call, then times ``--runs`` runs of it. Every run's 
 episodes/s and work are printed and written to ``process_ab.json`` under ``--out``, with
 the best and the mean of ``new`` over ``base``; so is each process's first call (compile
 and run). For instance ``--base-env VHMPC_SMALL_LOOP_BYTES=1024`` against the default
-measures the loops compiled as one call (docs/jax.md, "Loops as one call").
+measures the loops compiled as one call (docs/speed.md, "Loops as one call").
 
 A diagnostic, not a test.
 """

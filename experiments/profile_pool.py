@@ -32,18 +32,18 @@ correction in fewer lanes"). With ``--ends-widths 8,16,64``, likewise the ends o
 steps alone (:func:`vhmpc_jax.loop.pool._end_step`, vmapped, every lane ending) on that
 many lanes at their episodes' start, and with ``--model-widths 4,8,16,64`` an
 iteration's first part alone (:func:`jaxmpc._linearized`: the model at the iterate, the
-end test and μ; docs/jax.md, "Ending converged solves first"). With ``--ends-kernels``,
+end test and μ; docs/speed.md, "Ending converged solves first"). With ``--ends-kernels``,
 the ends of control steps alone are compiled for ``--lanes`` lanes and their kernels
 counted by kind (XLA's top-level instructions: fusions, copies and the rest), with the
 fusions that compute no more than a select or a copy (what a lane's ``pick`` would cost
 where XLA did not fuse it into the value's producer). With ``--compare-trig``, the pass is
 compiled a second time with ``jnp.sin``/``jnp.cos`` (XLA's calls of the C library) in
 place of :mod:`vhmpc_jax.trig`'s, and the two are timed in turn, three times each, in the
-one process (docs/jax.md, "Sine and cosine").
+one process (docs/speed.md, "Sine and cosine").
 Each pass timing also prints the iterate's float type and how many control steps the
 lanes ended over the last timed run. With ``--float32``, ``jax_enable_x64`` is turned off
 first, so the pass is traced in float32 (twice the elements per vector): a probe, since
-the interior point needs float64 to converge (docs/jax.md, "Large batches").
+the interior point needs float64 to converge (docs/speed.md, "Large batches").
 ``--solver-option`` sets :class:`jaxmpc.Options` fields as the bench's does. Run it under
 ``taskset -c 0`` to see one device on one core, as the bench's two devices share two. A
 diagnostic, not a test: it prints what it measures.

@@ -1,4 +1,4 @@
-"""Single against multiple shooting on the solves that take the iterations (docs/jax.md,
+"""Single against multiple shooting on the solves that take the iterations (docs/speed.md,
 "The lengthened-horizon solves: shooting and the first μ").
 
     python -m experiments.shooting [--individuals 60] [--kept 200] [--out DIR]

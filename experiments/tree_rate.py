@@ -1,4 +1,4 @@
-"""The IPOPT tree evaluator's rate on the bench's population (docs/jax.md, "Large batches").
+"""The IPOPT tree evaluator's rate on the bench's population (docs/speed.md, "Large batches").
 
     python -m experiments.tree_rate --batches 2000,10000 [--workers 2] [--seed 0] [--out FILE]
 

@@ -1,5 +1,5 @@
 """Nanoseconds per element of float64 sin and cos under XLA on this machine: ``jnp`` against
-:mod:`vhmpc_jax.trig` (docs/jax.md, "Sine and cosine").
+:mod:`vhmpc_jax.trig` (docs/speed.md, "Sine and cosine").
 
     python -m experiments.trig_speed [--size 1000000] [--out DIR]
 

@@ -1195,7 +1195,7 @@ def test_evaluator_takes_horizon_classes_where_a_device_has_many_episodes(robot)
         assert lay.lanes == (pool.default_lanes(episodes, 2)[:1] if many else pool.default_lanes(episodes))
         pool.check_classes(lay.classes, st_)  # a split run_pool takes
     # the bench's batches: classes at 500 and 2000, none at 50, a tuner's generation, where
-    # they ran slower; classes at the tuner's grid of 1,900 (docs/jax.md, "Large batches")
+    # they ran slower; classes at the tuner's grid of 1,900 (docs/speed.md, "Large batches")
     got = [pool.evaluator_layout(b, 2, N_MAX).classes for b in (50, 198, 200, 500, 1900, 2000)]
     assert got == [None, None, (2, N_MAX), (2, N_MAX), (2, N_MAX), (2, N_MAX)]
     assert pool.evaluator_layout(5000, N_MAX, N_MAX).classes is None  # one horizon: nothing to split

@@ -1,4 +1,4 @@
-"""experiments.shooting's multiple-shooting solver: the measuring device of docs/jax.md's
+"""experiments.shooting's multiple-shooting solver: the measuring device of docs/speed.md's
 "The lengthened-horizon solves" agrees with the single-shooting solver where theory says
 it must."""
 

@@ -98,7 +98,7 @@ def test_pool_whose_worker_was_killed_says_so():
 
 
 def test_tree_rate_counts_every_step_of_its_episodes_once(tmp_path):
-    # experiments.tree_rate (docs/jax.md, "Large batches"): each step of the batch's
+    # experiments.tree_rate (docs/speed.md, "Large batches"): each step of the batch's
     # episodes is either solved or read from a tree, and episodes in one worker share at
     # least their common approach, so fewer steps are solved than the episodes hold
     out = tmp_path / "tree_rate.json"

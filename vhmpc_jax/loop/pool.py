@@ -71,20 +71,20 @@ CPU_EPISODES_PER_LANE = 8
 # in rounds of that many where more need it: 2 of 64 on a CPU. Its cost grows with its
 # lanes (a round in 8 lanes costs about four times one in 1), and along the closed loops about
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
-# 64) before 2026-12-21 (docs/jax.md, "The inertia correction in fewer lanes")
+# 64) before 2026-12-21 (docs/speed.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.0 since
 # 2026-12-24 (on the family-26 EPYC, at 2,000 episodes 64 lanes per device ran 1.15-1.18x
 # as fast as 96 on three populations, at 10,000 about 0.97x; 1.5 before, the best of the
 # splits measured at 500 and 2000 episodes on 2026-12-18, with a pass that cost more per
-# lane: docs/jax.md, "Large batches")
+# lane: docs/speed.md, "Large batches")
 CLASS_LANES = 1.0
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
 # CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
 # iterations; narrowed, they compiled in 12-30 s more than the unclassed pool, over 60 s in
 # a slow spell). At one width (CLASS_LANES 1.0), side by side against the unclassed pool on
-# the bench's populations of seeds 0 and 1 (2026-12-24, docs/jax.md, "Large batches"):
+# the bench's populations of seeds 0 and 1 (2026-12-24, docs/speed.md, "Large batches"):
 # slower at 25 episodes per device (0.85x, 0.91x), faster at 100 (1.03x, 1.08x), 250, 500
 # and 950 (1.05-1.26x). 1,000 from 2026-12-21 to 24, when the classes took 1.5 times the
 # lanes and ran slower at 500 and 950 per device (docs/jax.md, "Horizon classes")
@@ -181,7 +181,7 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
         # the other trial points only where the first does not decrease the merit (about
         # 4 in 10,000 of the lanes' iterations along the bench's closed loops:
         # experiments.profile_pool --trials): where it does, jaxmpc._chosen takes it and
-        # reads no other (docs/jax.md, "The whole step first")
+        # reads no other (docs/speed.md, "The whole step first")
         need = lane.busy & ~lin.done & ~jaxmpc.first_accepted(trial[2][None], tr.m0)
         rest = jnp.asarray(opt.alphas[1:], lane.it.u.dtype)
 

@@ -153,7 +153,7 @@ def step(w: Weights, x, u, ops=None):
 # traces each of these once per argument shapes instead of once per call site (the
 # riccati recursion alone has some 28 sites in a pool's program: the inertia search's
 # trial shifts at each width). That cuts the pool's tracing by about two fifths
-# (docs/jax.md, "Tracing once"; ``python -m experiments.compile_parts``).
+# (docs/speed.md, "Tracing once"; ``python -m experiments.compile_parts``).
 _TRACED_ONCE: dict[str, tuple[str, ...]] = {}  # name → its static arguments
 
 
@@ -557,7 +557,7 @@ class Options(NamedTuple):
     # from their solution; from μ = 1e-2 the fraction to the boundary of the input box
     # cut the first Newton steps to a fraction of a per cent, and those solves took about
     # 40 iterations; from 0.3 about 32, and the closed loops keep closer to IPOPT's
-    # (docs/jax.md, "The lengthened-horizon solves"; 1.0 parted the real-world loop).
+    # (docs/speed.md, "The lengthened-horizon solves"; 1.0 parted the real-world loop).
     mu0_grown: float | None = 0.3
     mu_factor: float = 0.5
     mu_min: float = 1e-9
