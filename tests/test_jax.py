@@ -575,6 +575,30 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     assert all(np.array_equal(np.asarray(g), np.asarray(h)) for g, h in zip(got, want, strict=True))
 
 
+def test_probing_barrier_rule_reaches_the_monotone_rules_solutions(train, robot):
+    # Mehrotra's probing μ (Options.mu_strategy="probing") changes the path, not the
+    # solution: on problems along IPOPT's loop both end at E_0 ≤ 1e-8 within 1e-6 of each
+    # other's first control and 1e-8 of the cost (relative), as the monotone rule does
+    # against the fixed schedule above; and its μ is not the monotone rule's (the
+    # iterations differ on some problem), so the option is not a no-op.
+    solve_batch = jax.jit(
+        jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
+    )
+    n = 6
+    probs = _padded(_ipopt_problems(train, robot, n, False, every=20))
+    x0 = jnp.asarray(np.array([p[0] for p in probs]))
+    U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
+    args = (batched.weights(robot, 1.0), _obs(train), x0, jnp.asarray(train.goal), jnp.int32(n), U0)
+    mono, probing = (
+        solve_batch(*args, jnp.zeros((N_MAX, CAP)), jaxmpc.Options(mu_strategy=m, tol=1e-8))
+        for m in ("monotone", "probing")
+    )
+    assert np.all(np.asarray(mono.feasible)) and np.all(np.asarray(probing.feasible))
+    assert np.abs(np.asarray(probing.U[:, 0] - mono.U[:, 0])).max() <= 1e-6
+    assert np.abs(np.asarray(probing.cost / mono.cost - 1)).max() <= 1e-8
+    assert np.any(np.asarray(probing.iterations) != np.asarray(mono.iterations))
+
+
 def test_unknown_mu_strategy_is_refused(robot, train):
     with pytest.raises(ValueError, match="mu_strategy 'adaptive'"):
         jaxmpc.solve(

@@ -532,7 +532,7 @@ def lq_forward(K, k, A, B):
 
 # The values each string field of :class:`Options` takes (the bench's --solver-option checks them).
 CHOICES = {
-    "mu_strategy": ("monotone", "fixed"),
+    "mu_strategy": ("monotone", "fixed", "probing"),
     "linear_solver": ("riccati", "dense"),
     "inertia_test": ("ipopt", "floor"),
 }
@@ -585,6 +585,10 @@ class Options(NamedTuple):
     # the barrier problem's scaled KKT error E_μ is ≤ κ_ε μ; the solve ends when E_0 ≤ tol,
     # when every trial step is rejected at mu_min, or after `iters` iterations (a while
     # loop: under vmap the batch runs until its last member is done, the others frozen).
+    # "probing": as "monotone", but each iteration's μ is Mehrotra's probing choice
+    # (IPOPT's mu_oracle=probing, :func:`_probing_mu`), at the cost of a second Riccati
+    # recursion; measured, it takes no fewer iterations along the bench's closed loops
+    # (docs/speed.md, "Large batches"), so it is not the default.
     # Reverse-mode autodiff through the iterations needs "fixed" (or differentiable=True).
     mu_strategy: str = "monotone"
     kappa_eps: float = 10.0
@@ -1000,14 +1004,42 @@ class Linearized(NamedTuple):
 
 def _linearized(pb: _Problem, st: _State) -> Linearized:
     """The first part of an iteration: the model at the iterate, the end test (E_0 ≤ tol)
-    and the monotone rule's μ."""
+    and the barrier rule's μ (the monotone rule's, or Mehrotra's probing)."""
     opt = pb.opt
     f0, gu, gl, model = pb.linearize(st.u, st.z)
     done, mu = jnp.asarray(False), st.mu
-    if opt.mu_strategy == "monotone":
+    if opt.mu_strategy in ("monotone", "probing"):
         done = pb.kkt_error(gl, gu, st.s, st.z, 0.0) <= opt.tol
         mu = _monotone_mu(pb, gl, gu, st.s, st.z, mu)
+    if opt.mu_strategy == "probing":
+        mu = _probing_mu(pb, model, gu, st, mu)
     return Linearized(f0, gu, gl, model, mu, done)
+
+
+# The probing rule's largest μ: mu0_grown's, the largest a solve starts from.
+PROBING_MU_MAX = 0.3
+
+
+def _probing_mu(pb: _Problem, model, gu, st: _State, fallback):
+    """Mehrotra's probing: the affine-scaling step (μ = 0) from the same system (a second
+    Riccati recursion), the mean complementarity it would reach at its fractions to the
+    boundary, and μ = σ·sᵀz/m with σ = min((μ_aff / μ_now)³, 100) (IPOPT's
+    mu_oracle=probing), within [mu_min, PROBING_MU_MAX]; ``fallback`` where the system is
+    indefinite. The Riccati solver only."""
+    opt = pb.opt
+    if opt.linear_solver != "riccati":
+        raise ValueError("Options.mu_strategy 'probing': needs linear_solver 'riccati'")
+    s, z = st.s, st.z
+    sys = pb.riccati_system(model, gu, s, z, 0.0)
+    _, ds, _ = pb.riccati_finish(model, gu, s, sys, sys.K, sys.k)
+    dz = -z - (z / s) * ds
+    ap = jnp.min(jnp.where(ds < 0, -s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
+    ad = jnp.min(jnp.where(dz < 0, -z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
+    now = jnp.mean(s * z)
+    aff = jnp.mean((s + ap * ds) * (z + ad * dz))
+    sigma = jnp.minimum((aff / now) ** 3, 100.0)
+    mu = jnp.clip(sigma * now, opt.mu_min, PROBING_MU_MAX)
+    return jnp.where(sys.definite & jnp.isfinite(mu), mu, fallback)
 
 
 def _iteration(pb: _Problem, st: _State):
@@ -1119,7 +1151,7 @@ def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
     if opt.mu_strategy == "fixed":
         st = jax.lax.fori_loop(0, opt.iters, lambda i, st: _iteration(pb, st)[0], st0)
         its = jnp.asarray(opt.iters)
-    elif opt.mu_strategy == "monotone":
+    elif opt.mu_strategy in ("monotone", "probing"):
         # Each trip takes a step and then the model at the new iterate, whose end test
         # decides whether another trip follows: the iteration that finds E_0 ≤ tol needs no
         # Newton step (an iteration of _iteration would compute one and discard it). It
@@ -1140,5 +1172,7 @@ def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
         # stalled (st.done) or at the budget: no iteration found E_0 ≤ tol
         its = k + (lin.done & ~st.done & (k < opt.iters)).astype(k.dtype)
     else:
-        raise ValueError(f"Options.mu_strategy {opt.mu_strategy!r}: expected 'fixed' or 'monotone'")
+        raise ValueError(
+            f"Options.mu_strategy {opt.mu_strategy!r}: expected 'fixed', 'monotone' or 'probing'"
+        )
     return st.u, st.s, st.z, st.mu, its
