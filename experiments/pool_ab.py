@@ -44,6 +44,10 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``lanes``: ``base`` runs up to 128 lanes per device, ``new`` up to
   :data:`vhmpc_jax.loop.pool.CPU_LANES_MAX` (64; at batch 2000 the pool's widths are
   each device's 128 and 16 lanes against 64 and 8).
+- ``closed_rk4`` (a candidate; here ``base`` is the one not in the code): ``base`` takes
+  RK4's Jacobian and curvature in closed form (:func:`closed_form_rk4_derivatives`),
+  ``new`` by forward-over-forward AD as the code does; a mean above 1 would favour the
+  closed form.
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -52,7 +56,7 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 
-The first eight change code (a context manager around ``base``'s tracing), the last three
+The first nine change code (a context manager around ``base``'s tracing), the last three
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -146,6 +150,54 @@ def patched(**functions):
     finally:
         for name, fn in saved.items():
             setattr(jaxmpc, name, fn)
+
+
+def closed_form_rk4_derivatives(dyn, y):
+    """A candidate for :func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`, not in the code:
+    the unicycle's RK4 step in closed form. θ moves linearly under the held ω, so the
+    step's stages 2 and 3 are one, at the angles θ, b = θ + hω/2 and c = θ + hω:
+    px' = px + (h/6)·v·C, py' = py + (h/6)·v·S, θ' = θ + hω with C = cos θ + 4 cos b +
+    cos c and S likewise, whose derivatives in (θ, v, ω) are written out below. The step
+    h is read from ``dyn`` itself (θ' − θ at v = 0, ω = 1), so that the form needs only
+    what the AD one gets. tests/test_jax.py holds it to the AD form."""
+    dt = y.dtype
+    h = dyn(jnp.concatenate([y[:3], jnp.asarray([0.0, 1.0], dt)]))[2] - y[2]
+    th, v, om = y[2], y[3], y[4]
+    angles = jnp.stack([th, th + 0.5 * h * om, th + h * om])
+    sn = jaxmpc._materialized(jaxmpc.OPS.sin(angles))
+    cs = jaxmpc._materialized(jaxmpc.OPS.cos(angles))
+    k = h / 6.0
+    C, S = cs[0] + 4 * cs[1] + cs[2], sn[0] + 4 * sn[1] + sn[2]  # the step's sums
+    Cw, Sw = 2 * cs[1] + cs[2], 2 * sn[1] + sn[2]  # their ω-derivatives over h, up to sign
+    Cww, Sww = cs[1] + cs[2], sn[1] + sn[2]  # and the second ones' over h²
+    zero, one = jnp.zeros((), dt), jnp.ones((), dt)
+    J = jnp.stack(
+        [
+            jnp.stack([one, zero, -k * v * S, k * C, -k * v * h * Sw]),
+            jnp.stack([zero, one, k * v * C, k * S, k * v * h * Cw]),
+            jnp.stack([zero, zero, one, zero, h * one]),
+        ]
+    )
+    Dx = jnp.stack(
+        [
+            jnp.stack([-k * v * C, -k * S, -k * v * h * Cw]),
+            jnp.stack([-k * S, zero, -k * h * Sw]),
+            jnp.stack([-k * v * h * Cw, -k * h * Sw, -k * v * h * h * Cww]),
+        ]
+    )
+    Dy = jnp.stack(
+        [
+            jnp.stack([-k * v * S, k * C, -k * v * h * Sw]),
+            jnp.stack([k * C, zero, k * h * Cw]),
+            jnp.stack([-k * v * h * Sw, k * h * Cw, -k * v * h * h * Sww]),
+        ]
+    )
+    return J, jnp.stack([Dx, Dy, jnp.zeros((3, 3), dt)])
+
+
+def closed_form_rk4():
+    """Within: RK4's Jacobian and curvature from :func:`closed_form_rk4_derivatives`."""
+    return patched(_rk4_derivatives=closed_form_rk4_derivatives)
 
 
 def five_direction_curvature():
@@ -327,6 +379,7 @@ VARIANTS = {
     "trials": every_trial_point,
     "width": wider_correction,
     "lanes": wider_pools,
+    "closed_rk4": closed_form_rk4,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

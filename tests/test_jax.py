@@ -154,6 +154,33 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
 
+@pytest.mark.parametrize("period", [0.1, 0.37])
+def test_pool_abs_closed_form_rk4_derivatives_equal_the_solvers(robot, period):
+    # experiments.pool_ab's closed_rk4 candidate writes the unicycle's RK4 step out by hand;
+    # its timing means something only if it computes what jaxmpc._rk4_derivatives does:
+    # on 500 drawn stages (any heading, controls beyond the box, two periods), the Jacobian
+    # and the second derivatives agree to float64 rounding (1e-13 of their scale).
+    from experiments.pool_ab import closed_form_rk4_derivatives
+
+    w = batched.weights(robot, 1.0)._replace(period=jnp.asarray(period))
+
+    def dyn(y):
+        return jaxmpc.step(w, y[:3], y[3:], jaxmpc.DERIV_OPS)
+
+    rng = np.random.default_rng(7)
+    ys = jnp.asarray(
+        np.column_stack(
+            [rng.uniform(-5, 5, 500), rng.uniform(-5, 5, 500), rng.uniform(-7, 7, 500)]
+            + [rng.uniform(-2, 2, 500), rng.uniform(-6, 6, 500)]
+        )
+    )
+    both = jax.jit(jax.vmap(lambda y: (jaxmpc._rk4_derivatives(dyn, y), closed_form_rk4_derivatives(dyn, y))))
+    (F, D), (Fc, Dc) = both(ys)
+    for got, want in ((Fc, F), (Dc, D)):
+        scale = 1.0 + float(jnp.max(jnp.abs(want)))
+        assert float(jnp.max(jnp.abs(got - want))) <= 1e-13 * scale
+
+
 @functools.cache
 def _fast_derivatives(robot):
     return _autodiff_reference(robot)[1]
