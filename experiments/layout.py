@@ -12,7 +12,7 @@ interior-point iteration, each written both ways on the same drawn data (N = 20 
 - ``riccati``: the backward Riccati recursion and the LQ forward pass
   (:func:`jaxmpc.riccati`, :func:`jaxmpc.lq_forward` under ``vmap``), against the same
   arithmetic over lane-last arrays, transposes in and out included;
-- ``stage``: the RK4 rollout of the shared model (:func:`vhmpc_jax.dynamics.rk4_step`),
+- ``stage``: the RK4 rollout of the shared model (:func:`vhmpc_jax.dynamics.unicycle_rk4_step`),
   each stage's Jacobian (3 × 5) and its curvature weighted by a multiplier in
   (θ, v, ω) (as :func:`jaxmpc._rk4_curvature`), by ``jax.jacfwd``/``jax.hessian`` under
   ``vmap`` against forward-mode products (``jax.jvp``) along lane-last basis directions.
@@ -119,7 +119,7 @@ def riccati_pair(L: int, rng):
 
 
 def _dyn(y):
-    return dynamics.rk4_step(jaxmpc.OPS, y[:3], y[3:], PERIOD)
+    return dynamics.unicycle_rk4_step(jaxmpc.OPS, y[:3], y[3:], PERIOD)
 
 
 def stage_first(x0, U, wv):

@@ -46,8 +46,11 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
   each device's 128 and 16 lanes against 64 and 8).
 - ``closed_rk4`` (a candidate; here ``base`` is the one not in the code): ``base`` takes
   RK4's Jacobian and curvature in closed form (:func:`closed_form_rk4_derivatives`),
-  ``new`` by forward-over-forward AD as the code does; a mean above 1 would favour the
-  closed form.
+  ``new`` by forward-over-forward AD as the code does (of the written-out step since
+  2026-12-24, ``rk4_form``); a mean above 1 would favour the closed form.
+- ``rk4_form``: ``base`` steps the model by the classic four-stage RK4, ``new`` by
+  :func:`vhmpc_jax.dynamics.unicycle_rk4_step`, the same map written out (both
+  differentiated by AD).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -56,7 +59,7 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 
-The first nine change code (a context manager around ``base``'s tracing), the last three
+The first ten change code (a context manager around ``base``'s tracing), the last three
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -74,10 +77,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.profile_pool import libm_trig
-from vhmpc_jax import bench
+from vhmpc_jax import bench, dynamics
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
-from vhmpc_jax.loop import pool
+from vhmpc_jax.loop import batched, pool
 from vhmpc_jax.solvers import jaxmpc
 
 
@@ -193,6 +196,23 @@ def closed_form_rk4_derivatives(dyn, y):
         ]
     )
     return J, jnp.stack([Dx, Dy, jnp.zeros((3, 3), dt)])
+
+
+@contextlib.contextmanager
+def classic_rk4():
+    """Within: the model's step as the classic four-stage RK4 (:func:`vhmpc_jax.dynamics.rk4_step`),
+    as before 2026-12-24, in the JAX solver and the JAX loop's plant."""
+
+    def classic(ops, x, u, dt):
+        return dynamics.rk4_step(ops, x, u, dt)
+
+    saved = batched.unicycle_rk4_step
+    batched.unicycle_rk4_step = classic
+    try:
+        with patched(unicycle_rk4_step=classic):
+            yield
+    finally:
+        batched.unicycle_rk4_step = saved
 
 
 def closed_form_rk4():
@@ -380,6 +400,7 @@ VARIANTS = {
     "width": wider_correction,
     "lanes": wider_pools,
     "closed_rk4": closed_form_rk4,
+    "rk4_form": classic_rk4,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

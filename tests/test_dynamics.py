@@ -2,27 +2,33 @@
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from vhmpc_jax.dynamics import integrate, rk4_step, unicycle_exact
-from vhmpc_jax.ops import NUMPY
+from vhmpc_jax.dynamics import integrate, rk4_step, unicycle, unicycle_exact, unicycle_rk4_step
+from vhmpc_jax.ops import NUMPY, jax_ops
+from vhmpc_jax.solvers import jaxmpc  # noqa: F401  (float64 for the JAX parts)
+
+JAX = jax_ops()
 
 
-def _rk4_error(x0, u, t_end, steps):
+def _rk4_error(x0, u, t_end, steps, step=unicycle_rk4_step):
     x = np.array(x0, dtype=float)
     for _ in range(steps):
-        x = rk4_step(NUMPY, x, np.array(u), t_end / steps)
+        x = step(NUMPY, x, np.array(u), t_end / steps)
     return np.linalg.norm(x - unicycle_exact(x0, u, t_end))
 
 
-def test_rk4_is_fourth_order():
+@pytest.mark.parametrize("step", [unicycle_rk4_step, rk4_step], ids=["written-out", "classic"])
+def test_rk4_is_fourth_order(step):
     # Error ratio between step h and h/2 is 2^4 = 16 for a fourth-order method; the
     # fitted slope over four halvings must be within 0.15 of 4 (round-off is far below).
     x0, u = np.array([0.3, -0.2, 0.4]), np.array([0.5, 1.3])
     steps = np.array([4, 8, 16, 32])
-    errors = np.array([_rk4_error(x0, u, 2.0, n) for n in steps])
+    errors = np.array([_rk4_error(x0, u, 2.0, n, step) for n in steps])
     slope = -np.polyfit(np.log(steps), np.log(errors), 1)[0]
     assert abs(slope - 4.0) < 0.15, (slope, errors)
 
@@ -37,9 +43,27 @@ def test_rk4_is_fourth_order():
 def test_rk4_matches_exact_unicycle_at_the_paper_period(v, w, th):
     # One RK4 step of T = 0.1 s: local error O((ωT)^5 v T) ≲ 1e-7 m for the paper's bounds.
     x0, u = np.array([1.0, 2.0, th]), np.array([v, w])
-    x1 = rk4_step(NUMPY, x0, u, 0.1)
+    x1 = unicycle_rk4_step(NUMPY, x0, u, 0.1)
     assert np.allclose(x1, unicycle_exact(x0, u, 0.1), atol=1e-7)
     assert np.isclose(x1[2], th + w * 0.1)  # heading integrates exactly
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(-20, 20)),
+    u=st.tuples(st.floats(-3, 3), st.floats(-10, 10)),
+    dt=st.floats(1e-4, 1.0),
+)
+def test_written_out_step_is_the_classic_rk4_of_the_unicycle(x, u, dt):
+    # The model's step (every solver and plant uses it) is the classic RK4 of the unicycle
+    # with its second and third stages merged, so the two agree to rounding: 1e-13 of the
+    # state's scale, in NumPy and in JAX (float64), far beyond the paper's bounds.
+    x, u = np.array(x), np.array(u)
+    want = rk4_step(NUMPY, x, u, dt, unicycle)
+    scale = 1.0 + np.abs(want).max()
+    assert np.abs(unicycle_rk4_step(NUMPY, x, u, dt) - want).max() <= 1e-13 * scale
+    got = np.asarray(unicycle_rk4_step(JAX, jnp.asarray(x), jnp.asarray(u), dt))
+    assert np.abs(got - want).max() <= 1e-13 * scale
 
 
 def test_integrate_splits_long_durations_into_bounded_steps():

@@ -36,6 +36,30 @@ def rk4_step(ops: Ops, x: Any, u: Any, dt: Any, f: Dynamics = unicycle) -> Any:
     return x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def unicycle_rk4_step(ops: Ops, x: Any, u: Any, dt: Any) -> Any:
+    """The model's step: :func:`rk4_step` of :func:`unicycle`, written out.
+
+    Under the held control θ' = ω is constant, so RK4's four stages see the headings θ,
+    b = θ + ωΔt/2 (the second and the third alike) and c = θ + ωΔt, and the step is
+    px + (Δt/6)·v·(cos θ + 4 cos b + cos c), py + (Δt/6)·v·(sin θ + 4 sin b + sin c),
+    θ + ωΔt: the same map as the classic step (tests/test_dynamics.py: equal to rounding
+    on drawn states and controls), with two of its eight sines and cosines fewer and, what
+    the JAX solver's derivatives gain from, none of its intermediate stage states. Every
+    solver, plant and simulated robot of the project steps with this function
+    (docs/method.md, "Departures")."""
+    th, v, w = x[2], u[0], u[1]
+    b = th + (dt / 2) * w
+    c = th + dt * w
+    k = (dt / 6) * v
+    return ops.stack(
+        [
+            x[0] + k * (ops.cos(th) + 4 * ops.cos(b) + ops.cos(c)),
+            x[1] + k * (ops.sin(th) + 4 * ops.sin(b) + ops.sin(c)),
+            c,
+        ]
+    )
+
+
 def integrate(x: np.ndarray, u: np.ndarray, duration: float, max_step: float) -> np.ndarray:
     """Plant: hold ``u`` for ``duration`` seconds, in RK4 steps no longer than ``max_step``.
 
@@ -49,7 +73,7 @@ def integrate(x: np.ndarray, u: np.ndarray, duration: float, max_step: float) ->
     steps = max(1, int(np.ceil(duration / max_step - 1e-9)))
     dt = duration / steps
     for _ in range(steps):
-        x = rk4_step(NUMPY, x, u, dt)
+        x = unicycle_rk4_step(NUMPY, x, u, dt)
     return x
 
 

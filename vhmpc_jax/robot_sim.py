@@ -40,7 +40,7 @@ import numpy as np
 
 from vhmpc_jax.config import ConfigError, load_robot, load_scenario
 from vhmpc_jax.deploy import protocol as P
-from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.dynamics import unicycle_rk4_step
 from vhmpc_jax.obstacles import distances
 from vhmpc_jax.ops import NUMPY
 
@@ -264,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         while next_tick <= now:
             peer = _deliver(pending, next_tick, receive, fw, sock, peer)
             fw.tick(next_tick)
-            x = rk4_step(NUMPY, x, np.array([fw.v, fw.omega]), dt_wall * scale)
+            x = unicycle_rk4_step(NUMPY, x, np.array([fw.v, fw.omega]), dt_wall * scale)
             min_clearance = min(min_clearance, _clearance(scenario, robot, x))
             if peer is not None:
                 noise = rng.normal(0.0, args.pose_noise, 3) if args.pose_noise > 0 else np.zeros(3)

@@ -27,7 +27,7 @@ import numpy as np
 
 from vhmpc_jax import hosts
 from vhmpc_jax.config import RobotConfig, Scenario
-from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.dynamics import unicycle_rk4_step
 from vhmpc_jax.horizon import algorithm1, carry_over_indices
 from vhmpc_jax.obstacles import check_kind, pack, signed_distance
 from vhmpc_jax.obstacles import sizes as obstacle_sizes
@@ -206,7 +206,7 @@ def _hold(x, u, duration, T: float, substeps: int):
     dt = duration / k
 
     def body(i, x):
-        return jnp.where(i < k, rk4_step(OPS, x, u, dt), x)
+        return jnp.where(i < k, unicycle_rk4_step(OPS, x, u, dt), x)
 
     return jax.lax.fori_loop(0, substeps, body, x)
 
@@ -338,7 +338,7 @@ class Loop:
             x_next = _hold(c.x, c.u_applied, tau, T, st.substeps)
             t_next = c.t + tau
         else:
-            x_next = rk4_step(OPS, c.x, u, T)
+            x_next = unicycle_rk4_step(OPS, c.x, u, T)
             t_next = (c.steps + 1) * T  # exact multiples of T, as the reference
         clearance = jnp.min(_distances(p, x_next)) - robot.robot_radius
         hit = solve_now & (clearance < -st.collision_tolerance)

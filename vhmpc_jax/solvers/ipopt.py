@@ -23,7 +23,7 @@ import numpy as np
 
 from vhmpc_jax import problem
 from vhmpc_jax.config import ConfigError, RobotConfig
-from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.dynamics import unicycle_rk4_step
 from vhmpc_jax.horizon import Plan, carry_over_indices
 from vhmpc_jax.obstacles import Obstacle
 from vhmpc_jax.ops import casadi_ops
@@ -169,7 +169,7 @@ class IpoptMPC:
         g_dyn, g_obs = [], []
         for k in range(n):
             cost += problem.stage_cost(ops, X[:, k], U[:, k], goal, rb.q, rb.r)
-            g_dyn.append(X[:, k + 1] - rk4_step(ops, X[:, k], U[:, k], rb.period))
+            g_dyn.append(X[:, k + 1] - unicycle_rk4_step(ops, X[:, k], U[:, k], rb.period))
             for j, kind in enumerate(self.kinds):
                 g_obs.append(
                     problem.obstacle_constraint(

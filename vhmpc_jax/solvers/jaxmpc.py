@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vhmpc_jax import problem
-from vhmpc_jax.dynamics import rk4_step
+from vhmpc_jax.dynamics import unicycle_rk4_step
 from vhmpc_jax.ops import jax_ops
 
 # Agreement with IPOPT to its tolerance needs float64 (the terminal weight 1000 against
@@ -144,7 +144,7 @@ class Solution(NamedTuple):
 def step(w: Weights, x, u, ops=None):
     """x_{k+1} = RK4(x, u) over the period (``ops``: :data:`OPS` by default, :data:`DERIV_OPS`
     where it is differentiated)."""
-    return rk4_step(ops or OPS, x, u, w.period)
+    return unicycle_rk4_step(ops or OPS, x, u, w.period)
 
 
 # A few functions that the pool's program calls at many sites are jitted where they are
