@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare-only", action="store_true", help="part 4 alone")
     ap.add_argument("--classes", type=bench.classes_arg, default=(2, 20))
     ap.add_argument("--class-shares", type=bench.shares_arg, default=(2.0, 1.0))
-    ap.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE")
+    bench.add_solver_option(ap)
     ap.add_argument("--out", default="runs/horizon_classes")
     args = ap.parse_args(argv)
     try:

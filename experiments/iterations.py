@@ -65,13 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.iterations", description=__doc__.splitlines()[0])
     ap.add_argument("--threshold", type=float, default=0.9, help="Algorithm 1's switching distance, m")
     ap.add_argument("--large-horizon", type=int, default=16, help="its expanded horizon at the training box")
-    ap.add_argument(
-        "--solver-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a jaxmpc.Options field, as the bench's option (repeatable)",
-    )
+    bench.add_solver_option(ap)
     args = ap.parse_args(argv)
     try:
         robot, train, st = bench.training_setup(args.solver_option)

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=2000)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--lanes", type=bench.lanes_arg, default=None, help="default: pool.default_lanes(batch)")
-    ap.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE")
+    bench.add_solver_option(ap)
     ap.add_argument("--out", default="runs/pool_order")
     args = ap.parse_args(argv)
     if args.batch < 1 or args.rounds < 1:

@@ -385,13 +385,7 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
     )
-    ap.add_argument(
-        "--solver-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a jaxmpc.Options field, as the bench's option (repeatable)",
-    )
+    bench.add_solver_option(ap)
     ap.add_argument(
         "--float32",
         action="store_true",

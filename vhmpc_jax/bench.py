@@ -52,6 +52,18 @@ from vhmpc_jax.solvers import jaxmpc
 PAPER_EVALUATIONS = 10_050
 
 
+def add_solver_option(ap: argparse.ArgumentParser, what: str = "for the JAX runs") -> None:
+    """The repeatable ``--solver-option KEY=VALUE`` flag (:func:`solver_options` parses its
+    items) of the bench, the fidelity command and the diagnostics of ``experiments/``."""
+    ap.add_argument(
+        "--solver-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"a jaxmpc.Options field {what} (repeatable), e.g. tol=1e-8",
+    )
+
+
 def solver_options(items: list[str]) -> dict:
     """``KEY=VALUE`` strings as :class:`jaxmpc.Options` fields, each value parsed as its
     field's default type (booleans: true/false; ``none`` for a field that may be None); a
@@ -229,13 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         "Algorithm 1 k first) or deal (the deal's own order) (vhmpc_jax.loop.pool."
         "make_pool_runner; default: %(default)s)",
     )
-    ap.add_argument(
-        "--solver-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a jaxmpc.Options field for the JAX runs (repeatable), e.g. warm_box_duals=false",
-    )
+    add_solver_option(ap)
     args = ap.parse_args(argv)
     if args.ipopt_episodes < 0:
         ap.error(f"--ipopt-episodes {args.ipopt_episodes}: expected 0 or more")

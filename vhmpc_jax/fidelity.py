@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vhmpc_jax import compile_cache
-from vhmpc_jax.bench import draw_population, solver_options
+from vhmpc_jax.bench import add_solver_option, draw_population, solver_options
 from vhmpc_jax.config import CONFIG_DIR, load_robot, load_scenario
 from vhmpc_jax.horizon import warm_start
 from vhmpc_jax.io.machine import describe
@@ -266,13 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--individuals", type=int, default=50, help="tuner-agreement individuals")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="a small subset (for tests)")
-    ap.add_argument(
-        "--solver-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a jaxmpc.Options field for every JAX solve (repeatable), e.g. tol=1e-8",
-    )
+    add_solver_option(ap, "for every JAX solve")
     args = ap.parse_args(argv)
     compile_cache.enable()  # a later run of the same programs reads them from disk
     try:
