@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,8 +11,8 @@ from hypothesis import strategies as st
 
 from vhmpc_jax.dynamics import integrate, rk4_step, unicycle, unicycle_exact, unicycle_rk4_step
 from vhmpc_jax.ops import NUMPY, jax_ops
-from vhmpc_jax.solvers import jaxmpc  # noqa: F401  (float64 for the JAX parts)
 
+jax.config.update("jax_enable_x64", True)  # as the JAX parts run (vhmpc_jax.solvers.jaxmpc)
 JAX = jax_ops()
 
 

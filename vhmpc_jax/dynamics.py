@@ -46,7 +46,7 @@ def unicycle_rk4_step(ops: Ops, x: Any, u: Any, dt: Any) -> Any:
     on drawn states and controls), with two of its eight sines and cosines fewer and, what
     the JAX solver's derivatives gain from, none of its intermediate stage states. Every
     solver, plant and simulated robot of the project steps with this function
-    (docs/method.md, "Departures")."""
+    (docs/method.md, "RK4, written out")."""
     th, v, w = x[2], u[0], u[1]
     b = th + (dt / 2) * w
     c = th + dt * w

@@ -1032,9 +1032,8 @@ def _probing_mu(pb: _Problem, model, gu, st: _State, fallback):
     s, z = st.s, st.z
     sys = pb.riccati_system(model, gu, s, z, 0.0)
     _, ds, _ = pb.riccati_finish(model, gu, s, sys, sys.K, sys.k)
-    dz = -z - (z / s) * ds
-    ap = jnp.min(jnp.where(ds < 0, -s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
-    ad = jnp.min(jnp.where(dz < 0, -z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
+    dz = _dual_step(s, z, ds, 0.0)
+    ap, ad = _to_boundary(s, ds, 1.0), _to_boundary(z, dz, 1.0)
     now = jnp.mean(s * z)
     aff = jnp.mean((s + ap * ds) * (z + ad * dz))
     sigma = jnp.minimum((aff / now) ** 3, 100.0)
@@ -1064,6 +1063,19 @@ class Trial(NamedTuple):
     m0: jax.Array  # the merit at the iterate
 
 
+def _dual_step(s, z, ds, mu):
+    """The duals' Newton step from the slacks' ``ds`` at barrier parameter ``mu``:
+    Δz = μ/s − z − (z/s)·Δs."""
+    return mu / s - z - (z / s) * ds
+
+
+def _to_boundary(v, dv, tau):
+    """The largest α ≤ 1 with v + α·dv ≥ (1 − τ)·v (the fraction to the boundary; 1 where
+    no entry of dv is negative). Safe denominators: jnp.where differentiates both branches,
+    so 1/0 must not appear."""
+    return jnp.min(jnp.where(dv < 0, -tau * v / jnp.where(dv < 0, dv, -1.0), 1.0), initial=1.0)
+
+
 def _trial(pb: _Problem, st: _State, lin: Linearized, step) -> Trial:
     """From an iteration's start ``lin`` and its Newton step ``step`` = (Δu, Δs, ∇f·Δu)
     (:meth:`_Problem.step`): the merit weight, the duals' step, the fraction to the
@@ -1073,12 +1085,8 @@ def _trial(pb: _Problem, st: _State, lin: Linearized, step) -> Trial:
     mu = lin.mu
     du, ds, slope = step
     nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, lin.gu, slope, ds)))
-    sig = z / s
-    dz = mu / s - z - sig * ds
-    # fraction to the boundary for s and z
-    # Safe denominators: jnp.where differentiates both branches, so 1/0 must not appear.
-    a_s = jnp.min(jnp.where(ds < 0, -opt.tau * s / jnp.where(ds < 0, ds, -1.0), 1.0), initial=1.0)
-    a_z = jnp.min(jnp.where(dz < 0, -opt.tau * z / jnp.where(dz < 0, dz, -1.0), 1.0), initial=1.0)
+    dz = _dual_step(s, z, ds, mu)
+    a_s, a_z = _to_boundary(s, ds, opt.tau), _to_boundary(z, dz, opt.tau)
     m0 = pb.merit(lin.f0, lin.gu, s, mu, nu)
     return Trial(du, ds, dz, jnp.clip(a_s, 0.0, 1.0), jnp.clip(a_z, 0.0, 1.0), nu, m0)
 
