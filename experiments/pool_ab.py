@@ -51,6 +51,13 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``rk4_form``: ``base`` steps the model by the classic four-stage RK4, ``new`` by
   :func:`vhmpc_jax.dynamics.unicycle_rk4_step`, the same map written out (both
   differentiated by AD).
+- ``unit_speed`` (a candidate; ``base`` is the one not in the code): ``base`` takes RK4's
+  Jacobian and curvature by forward-over-forward AD of the step in two directions (θ, ω)
+  at v = 1 (:func:`unit_speed_rk4_derivatives`), ``new`` in three (θ, v, ω) as the code
+  does; a mean above 1 would favour the candidate.
+- ``prefix_rollout`` (a candidate, likewise): ``base`` computes the rollout as prefix sums
+  of the step's headings and increments (:func:`prefix_sum_rollout`), ``new`` as the
+  code's loop over the stages.
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -59,7 +66,7 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 
-The first ten change code (a context manager around ``base``'s tracing), the last three
+The first twelve change code (a context manager around ``base``'s tracing), the last three
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -198,6 +205,67 @@ def closed_form_rk4_derivatives(dyn, y):
     return J, jnp.stack([Dx, Dy, jnp.zeros((3, 3), dt)])
 
 
+def unit_speed_rk4_derivatives(dyn, y):
+    """A candidate for :func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`, not in the code:
+    the same forward-over-forward AD of the shared step, in two directions (θ, ω) at v = 1
+    instead of three. The unicycle's position increments are v times a function m of
+    (θ, ω) and its heading does not depend on v, so ∂/∂v = m, ∂/∂θ = v ∂_θ m, ∂²/∂v² = 0,
+    ∂²/∂v∂θ = ∂_θ m and ∂²/∂θ² = v ∂²_θ m (likewise ω). Alone, vmapped over 1,280
+    stages, it takes about a quarter of the three-direction pass's time; in the stage
+    model XLA fuses either into its consumers (docs/speed.md, "Two candidates that pay
+    alone and not in the pass"). tests/test_jax.py holds it to the AD form."""
+    dt = y.dtype
+    unit = jnp.ones((), dt)
+
+    def at_unit_speed(t):
+        return dyn(jnp.stack([y[0], y[1], t[0], unit, t[1]]))
+
+    def jacobian(t):
+        J = jax.jacfwd(at_unit_speed)(t)
+        return J, (J, at_unit_speed(t))
+
+    # D1[i, a, b] = ∂²x_{k+1,i}/∂t_a∂t_b and J1[i, a] = ∂x_{k+1,i}/∂t_a at v = 1, t = (θ, ω)
+    D1, (J1, x1) = jax.jacfwd(jacobian, has_aux=True)(jnp.stack([y[2], y[4]]))
+    v, zero = y[3], jnp.zeros((), dt)
+    m = x1[:2] - y[:2]  # the position's increments at v = 1: ∂(px, py)'/∂v
+    moved = jnp.stack([v * J1[:2, 0], m, v * J1[:2, 1]], axis=1)
+    heading = jnp.stack([J1[2, 0], zero, J1[2, 1]])
+    J = jnp.concatenate([jnp.eye(3, 2, dtype=dt), jnp.concatenate([moved, heading[None]])], axis=1)
+
+    def curvature(Di, Ji, scale):
+        """A row's (3, 3) in (θ, v, ω): scale·Di on (θ, ω), its mixed v-terms Ji."""
+        return jnp.stack(
+            [
+                jnp.stack([scale * Di[0, 0], Ji[0], scale * Di[0, 1]]),
+                jnp.stack([Ji[0], zero, Ji[1]]),
+                jnp.stack([scale * Di[1, 0], Ji[1], scale * Di[1, 1]]),
+            ]
+        )
+
+    still = jnp.zeros(2, dt)  # the heading's mixed v-terms
+    D = jnp.stack([curvature(D1[0], J1[0], v), curvature(D1[1], J1[1], v), curvature(D1[2], still, unit)])
+    return J, D
+
+
+def prefix_sum_rollout(w, x0, U):
+    """A candidate for :func:`vhmpc_jax.solvers.jaxmpc.rollout`, not in the code: the
+    unicycle's RK4 headings and position increments depend on the heading alone, so the
+    rollout is three prefix sums (each a product with a lower-triangular matrix of ones)
+    and one vectorised pass of the step's increments, instead of N dependent steps. The
+    increments are the step's own arithmetic; only the sums' order differs
+    (tests/test_jax.py: to 1e-12 of the loop's states)."""
+    N = U.shape[0]
+    dt = U.dtype
+    tri = jnp.tril(jnp.ones((N, N), dt))
+    # the step's heading and increments, from the shared step at each stage's heading
+    dth = jax.vmap(lambda u: jaxmpc.step(w, jnp.zeros(3, dt), u)[2])(U)
+    th = jnp.concatenate([x0[2:], x0[2] + tri @ dth])
+    zero = jnp.zeros((), dt)
+    inc = jax.vmap(lambda t, u: jaxmpc.step(w, jnp.stack([zero, zero, t]), u)[:2])(th[:-1], U)
+    pos = x0[:2] + tri @ inc
+    return jnp.concatenate([x0[None], jnp.concatenate([pos, th[1:, None]], axis=1)])
+
+
 @contextlib.contextmanager
 def classic_rk4():
     """Within: the model's step as the classic four-stage RK4 (:func:`vhmpc_jax.dynamics.rk4_step`),
@@ -218,6 +286,16 @@ def classic_rk4():
 def closed_form_rk4():
     """Within: RK4's Jacobian and curvature from :func:`closed_form_rk4_derivatives`."""
     return patched(_rk4_derivatives=closed_form_rk4_derivatives)
+
+
+def unit_speed_rk4():
+    """Within: RK4's Jacobian and curvature from :func:`unit_speed_rk4_derivatives`."""
+    return patched(_rk4_derivatives=unit_speed_rk4_derivatives)
+
+
+def prefix_sums():
+    """Within: the rollout as :func:`prefix_sum_rollout`."""
+    return patched(rollout=jax.jit(prefix_sum_rollout))
 
 
 def five_direction_curvature():
@@ -401,6 +479,8 @@ VARIANTS = {
     "lanes": wider_pools,
     "closed_rk4": closed_form_rk4,
     "rk4_form": classic_rk4,
+    "unit_speed": unit_speed_rk4,
+    "prefix_rollout": prefix_sums,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

@@ -154,14 +154,17 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
 
+@pytest.mark.parametrize("candidate", ["closed_form_rk4_derivatives", "unit_speed_rk4_derivatives"])
 @pytest.mark.parametrize("period", [0.1, 0.37])
-def test_pool_abs_closed_form_rk4_derivatives_equal_the_solvers(robot, period):
-    # experiments.pool_ab's closed_rk4 candidate writes the unicycle's RK4 step out by hand;
-    # its timing means something only if it computes what jaxmpc._rk4_derivatives does:
-    # on 500 drawn stages (any heading, controls beyond the box, two periods), the Jacobian
-    # and the second derivatives agree to float64 rounding (1e-13 of their scale).
-    from experiments.pool_ab import closed_form_rk4_derivatives
+def test_pool_abs_rk4_derivative_candidates_equal_the_solvers(robot, period, candidate):
+    # experiments.pool_ab's closed_rk4 candidate writes the unicycle's RK4 step out by hand,
+    # its unit_speed candidate differentiates the step in (θ, ω) at v = 1; their timings
+    # mean something only if they compute what jaxmpc._rk4_derivatives does: on 500 drawn
+    # stages (any heading, controls beyond the box, two periods), the Jacobian and the
+    # second derivatives agree to float64 rounding (1e-13 of their scale).
+    from experiments import pool_ab
 
+    cand = getattr(pool_ab, candidate)
     w = batched.weights(robot, 1.0)._replace(period=jnp.asarray(period))
 
     def dyn(y):
@@ -174,11 +177,53 @@ def test_pool_abs_closed_form_rk4_derivatives_equal_the_solvers(robot, period):
             + [rng.uniform(-2, 2, 500), rng.uniform(-6, 6, 500)]
         )
     )
-    both = jax.jit(jax.vmap(lambda y: (jaxmpc._rk4_derivatives(dyn, y), closed_form_rk4_derivatives(dyn, y))))
+    both = jax.jit(jax.vmap(lambda y: (jaxmpc._rk4_derivatives(dyn, y), cand(dyn, y))))
     (F, D), (Fc, Dc) = both(ys)
     for got, want in ((Fc, F), (Dc, D)):
         scale = 1.0 + float(jnp.max(jnp.abs(want)))
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-13 * scale
+
+
+def test_pool_abs_prefix_sum_rollout_equals_the_solvers(robot):
+    # experiments.pool_ab's prefix_rollout candidate sums the shared step's headings and
+    # increments as prefix sums; its timing means something only if its states are the
+    # rollout's: on 200 drawn starts and control sequences per horizon (controls beyond
+    # the box), to 1e-12 of the states' scale (the sums' order changes the rounding only).
+    from experiments.pool_ab import prefix_sum_rollout
+
+    w = batched.weights(robot, 1.0)
+    rng = np.random.default_rng(11)
+    for N in (1, 2, 9, N_MAX):
+        x0 = jnp.asarray(rng.uniform(-5, 5, (200, 3)))
+        U = jnp.asarray(rng.uniform(-2, 2, (200, N, 2)) * np.array([1.0, 3.0]))
+        both = jax.jit(jax.vmap(lambda x, u: (jaxmpc.rollout(w, x, u), prefix_sum_rollout(w, x, u))))
+        want, got = both(x0, U)
+        assert got.shape == want.shape == (200, N + 1, 3)
+        assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * (1.0 + float(jnp.max(jnp.abs(want))))
+
+
+def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
+    # experiments.grown_solve prints a lengthened-horizon solve iteration by iteration with
+    # the solver's own functions; what it prints is the solve only if the replay runs the
+    # same iterations: on its default individual (the bench population's longest episode),
+    # the replayed count of its first long lengthened-horizon solve and of a kept-horizon
+    # solve equals the closed loop's, and the replay ends converged.
+    from experiments import grown_solve
+    from vhmpc_jax import bench
+
+    robot_b, train, stc = bench.training_setup([])
+    longest = np.array([[0.31431728, 18]])
+    params = jax.tree.map(lambda a: a[0], bench.population_params(robot_b, train, longest))
+    loop, steps = grown_solve.closed_loop(robot_b, stc, params)
+    its = [int(sol.iterations) for _, _, sol, _ in steps[:70]]
+    long_ = [i for i, (_, _, _, g) in enumerate(steps[:70]) if g and its[i] >= 40]
+    kept = [i for i, (_, _, _, g) in enumerate(steps[:70]) if not g and i > 0]
+    assert long_ and kept
+    for i in (long_[0], kept[-1]):
+        c, q, sol, _ = steps[i]
+        lines, count = grown_solve.replay(loop, stc, c, q)
+        assert count == its[i] == len(lines)
+        assert lines[-1].endswith("converged")
 
 
 @functools.cache
