@@ -1,6 +1,6 @@
 """One lengthened-horizon solve of the JAX closed loop, iteration by iteration, beside IPOPT's
-on the same problem (docs/jax.md, "Not done yet"; docs/speed.md, "The longest episode's
-solves").
+on the same problem (docs/jax.md, "Not done yet"; docs/speed.md, "Two candidates, and
+the longest episode's solves").
 
     python -m experiments.grown_solve [--threshold 0.31431728] [--large-horizon 18]
                                       [--solve 0] [--min-iterations 40] [--ipopt-log]
@@ -21,7 +21,8 @@ lengthened from 2 to 18 every other step).
    parameter μ, the problem's KKT error E_0, the objective, whether the Newton system is
    positive definite (else the inertia correction shifted it), the largest |Δu| over the
    horizon's stages, the step length taken, the ℓ1 merit weight, the first control and
-   the obstacle rows' largest violation. The replay's iterations are checked against the
+   the obstacle rows' largest violation, and the row whose fraction to the boundary cut
+   the step (its kind, stage, slack and the slack's Newton step). The replay's iterations are checked against the
    loop's solve (the same count, or the script says how they differ).
 3. IPOPT on the same problem: the reference's solver and options, from the warm start the
    reference builds (:func:`vhmpc_jax.horizon.warm_start`) out of the JAX loop's previous
@@ -80,6 +81,24 @@ def closed_loop(robot, st, params):
     return loop, steps
 
 
+def limiting_row(s: np.ndarray, ds: np.ndarray, tau: float, N: int, rows: int) -> str:
+    """The inequality row whose fraction to the boundary sets the step's length (the
+    smallest τ·s/(−Δs) over the rows with Δs < 0): its kind, stage and slack, or "none"
+    where no row limits the whole step."""
+    ratio = np.where(ds < 0, -tau * s / np.where(ds < 0, ds, -1.0), np.inf)
+    i = int(np.argmin(ratio))
+    if ratio[i] >= 1.0:
+        return "none"
+    C = rows // N
+    if i < rows:
+        what = f"obstacle row {i % C} of stage {i // C}"
+    else:
+        j = i - rows
+        side, j = ("lower", j) if j < 2 * N else ("upper", j - 2 * N)
+        what = f"{side} bound of {'v' if j % 2 == 0 else 'ω'} at stage {j // 2}"
+    return f"{what} (s {s[i]:.1e}, Δs {ds[i]:+.1e})"
+
+
 def replay(loop: Loop, st, c, q) -> tuple[list[str], int]:
     """The solve of step problem ``q`` from carry ``c``, iteration by iteration: (one line
     per iteration, the iterations counted as the solver counts them)."""
@@ -102,13 +121,14 @@ def replay(loop: Loop, st, c, q) -> tuple[list[str], int]:
         step = newton(s, lin)
         new, (alpha, kept) = stepped(s, lin, step)
         du = float(np.abs(np.asarray(step[0]).reshape(N, 2)[:n]).max())
+        limit = limiting_row(np.asarray(s.s), np.asarray(step[1]), st.solver.tau, N, rows)
         u0 = np.asarray(s.u)[:2]
         viol = max(0.0, -float(jnp.min(lin.gu[:rows], initial=jnp.inf)))
         lines.append(
             f"{k:3d}  mu {float(lin.mu):.1e}  E_0 {e0:.2e}  f {float(lin.f0):11.4f}  "
             f"definite {'yes' if bool(definite(s, lin)) else 'no ':3s}  max|du| {du:7.2f}  "
             f"step {float(alpha):.2e}{'' if bool(kept) else ' (rejected)'}  nu {float(new.nu):.1e}  "
-            f"u0 ({u0[0]:+.3f}, {u0[1]:+.3f})  obstacle violation {viol:.1e}"
+            f"u0 ({u0[0]:+.3f}, {u0[1]:+.3f})  obstacle violation {viol:.1e}  cut by {limit}"
         )
         s = new
     return lines, st.solver.iters

@@ -210,10 +210,10 @@ def unit_speed_rk4_derivatives(dyn, y):
     the same forward-over-forward AD of the shared step, in two directions (θ, ω) at v = 1
     instead of three. The unicycle's position increments are v times a function m of
     (θ, ω) and its heading does not depend on v, so ∂/∂v = m, ∂/∂θ = v ∂_θ m, ∂²/∂v² = 0,
-    ∂²/∂v∂θ = ∂_θ m and ∂²/∂θ² = v ∂²_θ m (likewise ω). Alone, vmapped over 1,280
-    stages, it takes about a quarter of the three-direction pass's time; in the stage
-    model XLA fuses either into its consumers (docs/speed.md, "Two candidates that pay
-    alone and not in the pass"). tests/test_jax.py holds it to the AD form."""
+    ∂²/∂v∂θ = ∂_θ m and ∂²/∂θ² = v ∂²_θ m (likewise ω). Timed alone it looks faster; in
+    the stage model XLA fuses either form into its consumers (docs/speed.md, "Two
+    candidates, and the longest episode's solves"). tests/test_jax.py holds it to the AD
+    form."""
     dt = y.dtype
     unit = jnp.ones((), dt)
 
