@@ -22,8 +22,9 @@ lengthened from 2 to 18 every other step).
    positive definite (else the inertia correction shifted it), the largest |Δu| over the
    horizon's stages, the step length taken, the ℓ1 merit weight, the first control and
    the obstacle rows' largest violation, and the row whose fraction to the boundary cut
-   the step (its kind, stage, slack and the slack's Newton step). The replay's iterations are checked against the
-   loop's solve (the same count, or the script says how they differ).
+   the step (its kind, stage, slack and the slack's Newton step). The replay's iterations
+   are checked against the loop's solve (the same count, or the script says how they
+   differ).
 3. IPOPT on the same problem: the reference's solver and options, from the warm start the
    reference builds (:func:`vhmpc_jax.horizon.warm_start`) out of the JAX loop's previous
    plan; its iterations and first control, and with ``--ipopt-log`` its iteration log
