@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.iterations import add_individual
 from vhmpc_jax import bench
 from vhmpc_jax.horizon import Plan, warm_start
 from vhmpc_jax.loop.batched import Loop
@@ -138,17 +139,12 @@ def replay(loop: Loop, st, c, q) -> tuple[list[str], int]:
 def main(argv: list[str] | None = None) -> int:
     prog, about = "python -m experiments.grown_solve", __doc__.splitlines()[0]
     ap = argparse.ArgumentParser(prog=prog, description=about)
-    ap.add_argument("--threshold", type=float, default=0.31431728, help="Algorithm 1's switching distance, m")
-    ap.add_argument("--large-horizon", type=int, default=18, help="its expanded horizon at the training box")
+    add_individual(ap, 0.31431728, 18)
     ap.add_argument("--solve", type=int, default=0, help="which long lengthened solve (0: the first)")
     ap.add_argument("--min-iterations", type=int, default=40, help="what counts as a long solve")
     ap.add_argument("--ipopt-log", action="store_true", help="print IPOPT's iteration log too")
-    bench.add_solver_option(ap)
     args = ap.parse_args(argv)
-    try:
-        robot, train, st = bench.training_setup(args.solver_option)
-    except ValueError as e:
-        ap.error(str(e))
+    robot, train, st = bench.command_training_setup(ap, args.solver_option)
     individual = np.array([[args.threshold, args.large_horizon]])
     params = jax.tree.map(lambda a: a[0], bench.population_params(robot, train, individual))
     loop, steps = closed_loop(robot, st, params)

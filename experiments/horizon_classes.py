@@ -218,10 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_solver_option(ap)
     ap.add_argument("--out", default="runs/horizon_classes")
     args = ap.parse_args(argv)
-    try:
-        robot, train, st = bench.training_setup(args.solver_option)
-    except ValueError as e:
-        ap.error(str(e))
+    robot, train, st = bench.command_training_setup(ap, args.solver_option)
     result: dict = {"solver_options": st.solver._asdict(), "machine": describe()}
     pop = bench.draw_population(args.batch, 0)
     params = bench.population_params(robot, train, pop)

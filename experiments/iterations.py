@@ -28,6 +28,15 @@ from vhmpc_jax.loop.reference import ControllerSpec, run_episode
 from vhmpc_jax.solvers.ipopt import IpoptMPC
 
 
+def add_individual(ap: argparse.ArgumentParser, threshold: float, large_horizon: int) -> None:
+    """The flags of a diagnostic on one individual of the training scenario: Algorithm 1's
+    ``--threshold`` and ``--large-horizon`` (these defaults), and the bench's
+    ``--solver-option``."""
+    ap.add_argument("--threshold", type=float, default=threshold, help="Algorithm 1's switching distance, m")
+    ap.add_argument("--large-horizon", type=int, default=large_horizon, help="its horizon near the box")
+    bench.add_solver_option(ap)
+
+
 def summary(its: np.ndarray, horizons: np.ndarray) -> str:
     """Solves, mean iterations, mean by horizon and the histogram, as one line."""
     by_n = {int(n): round(float(its[horizons == n].mean()), 2) for n in np.unique(horizons)}
@@ -63,14 +72,9 @@ def jax_iterations(robot, scenario, st, threshold: float, large: int) -> tuple[n
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.iterations", description=__doc__.splitlines()[0])
-    ap.add_argument("--threshold", type=float, default=0.9, help="Algorithm 1's switching distance, m")
-    ap.add_argument("--large-horizon", type=int, default=16, help="its expanded horizon at the training box")
-    bench.add_solver_option(ap)
+    add_individual(ap, 0.9, 16)
     args = ap.parse_args(argv)
-    try:
-        robot, train, st = bench.training_setup(args.solver_option)
-    except ValueError as e:
-        ap.error(str(e))
+    robot, train, st = bench.command_training_setup(ap, args.solver_option)
     print("IPOPT:", summary(*ipopt_iterations(robot.with_rule(args.threshold, args.large_horizon), train)))
     its = jax_iterations(robot, train, st, args.threshold, args.large_horizon)
     print("JAX pool:", summary(*its), flush=True)

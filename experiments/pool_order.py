@@ -39,10 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.batch < 1 or args.rounds < 1:
         ap.error(f"--batch {args.batch}, --rounds {args.rounds}: expected positive integers")
-    try:
-        robot, train, st = bench.training_setup(args.solver_option)
-    except ValueError as exc:
-        ap.error(str(exc))
+    robot, train, st = bench.command_training_setup(ap, args.solver_option)
     pop = bench.draw_population(args.batch)
     params = bench.population_params(robot, train, pop)
     lanes = args.lanes or pool.default_lanes(args.batch)

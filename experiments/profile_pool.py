@@ -395,10 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.float32:
         jax.config.update("jax_enable_x64", False)
-    try:
-        robot, train, st = bench.training_setup(args.solver_option, batch_axis=batched.BATCH_AXIS)
-    except ValueError as e:
-        ap.error(str(e))
+    robot, train, st = bench.command_training_setup(ap, args.solver_option, batch_axis=batched.BATCH_AXIS)
     for L in (int(t) for t in args.lanes.split(",")):
         p = lanes_of(robot, train, L)
         lanes0 = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st, p, e)))(p, jnp.arange(L))

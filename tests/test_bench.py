@@ -43,6 +43,22 @@ def test_bad_solver_options_are_refused_by_name(item, message):
     assert repr(item) in str(e.value)
 
 
+def test_a_diagnostics_bad_solver_option_is_its_parsers_error(capsys):
+    # bench.command_training_setup, which the diagnostics of experiments/ call with their
+    # --solver-option items: a bad item exits as a usage error (status 2) naming the item
+    # and the program; a good one sets the field in the setup's solver options.
+    from vhmpc_jax.bench import command_training_setup
+
+    ap = argparse.ArgumentParser(prog="python -m experiments.some_diagnostic")
+    with pytest.raises(SystemExit) as e:
+        command_training_setup(ap, ["reg_indefinite=lots"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "python -m experiments.some_diagnostic" in err and "'reg_indefinite=lots'" in err
+    *_, stc = command_training_setup(ap, ["reg_indefinite=100"])
+    assert stc.solver.reg_indefinite == 100.0
+
+
 def test_horizon_classes_and_their_shares_are_parsed_or_refused_by_name(capsys):
     assert classes_arg("2,20") == (2, 20) and classes_arg("2,10,20") == (2, 10, 20)
     assert classes_arg("none") == ()  # no classes at any batch, the evaluator's layout aside

@@ -112,6 +112,16 @@ def training_setup(items: list[str], **solver) -> tuple:
     return robot, train, st._replace(solver=st.solver._replace(**solver, **overrides))
 
 
+def command_training_setup(ap: argparse.ArgumentParser, items: list[str], **solver) -> tuple:
+    """:func:`training_setup` for a command's ``--solver-option`` items: a bad item is the
+    parser's error (the usage line and the item, exit status 2), as in the diagnostics of
+    ``experiments/``."""
+    try:
+        return training_setup(items, **solver)
+    except ValueError as e:
+        ap.error(str(e))
+
+
 def draw_population(size: int, seed: int = 0) -> np.ndarray:
     """A tuner-like population (size, 2): (threshold m, expanded horizon) drawn uniformly
     over the paper's decision space (thresholds 0.2–3.0 m, horizons 2–20)."""
