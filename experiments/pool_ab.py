@@ -47,14 +47,15 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
 - ``closed_rk4`` (a candidate; here ``base`` is the one not in the code): ``base`` takes
   RK4's Jacobian and curvature in closed form (:func:`closed_form_rk4_derivatives`),
   ``new`` by forward-over-forward AD as the code does (of the written-out step since
-  2026-12-24, ``rk4_form``); a mean above 1 would favour the closed form.
+  2026-12-24, ``rk4_form``, in two directions since that day's second session,
+  ``unit_speed``); a mean above 1 would favour the closed form.
 - ``rk4_form``: ``base`` steps the model by the classic four-stage RK4, ``new`` by
   :func:`vhmpc_jax.dynamics.unicycle_rk4_step`, the same map written out (both
   differentiated by AD).
-- ``unit_speed`` (a candidate; ``base`` is the one not in the code): ``base`` takes RK4's
-  Jacobian and curvature by forward-over-forward AD of the step in two directions (θ, ω)
-  at v = 1 (:func:`unit_speed_rk4_derivatives`), ``new`` in three (θ, v, ω) as the code
-  does; a mean above 1 would favour the candidate.
+- ``unit_speed``: ``base`` takes RK4's Jacobian and curvature by forward-over-forward AD
+  of the step in three directions (θ, v, ω), as before 2026-12-24's second session
+  (:func:`three_direction_rk4_derivatives`), ``new`` in two, (θ, ω) at v = 1, as the code
+  does (:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`).
 - ``prefix_rollout`` (a candidate, likewise): ``base`` computes the rollout as prefix sums
   of the step's headings and increments (:func:`prefix_sum_rollout`), ``new`` as the
   code's loop over the stages.
@@ -205,46 +206,21 @@ def closed_form_rk4_derivatives(dyn, y):
     return J, jnp.stack([Dx, Dy, jnp.zeros((3, 3), dt)])
 
 
-def unit_speed_rk4_derivatives(dyn, y):
-    """A candidate for :func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives`, not in the code:
-    the same forward-over-forward AD of the shared step, in two directions (θ, ω) at v = 1
-    instead of three. The unicycle's position increments are v times a function m of
-    (θ, ω) and its heading does not depend on v, so ∂/∂v = m, ∂/∂θ = v ∂_θ m, ∂²/∂v² = 0,
-    ∂²/∂v∂θ = ∂_θ m and ∂²/∂θ² = v ∂²_θ m (likewise ω). Timed alone it looks faster; in
-    the stage model XLA fuses either form into its consumers (docs/speed.md, "Two
-    candidates, and the longest episode's solves"). tests/test_jax.py holds it to the AD
-    form."""
-    dt = y.dtype
-    unit = jnp.ones((), dt)
+def three_direction_rk4_derivatives(dyn, y):
+    """:func:`vhmpc_jax.solvers.jaxmpc._rk4_derivatives` as it was before 2026-12-24's
+    second session: RK4's Jacobian and second derivatives from one forward-over-forward
+    pass of the step in the three directions (θ, v, ω) (the position's columns [I₂; 0]).
+    tests/test_jax.py holds it to the code's two-direction pass."""
 
-    def at_unit_speed(t):
-        return dyn(jnp.stack([y[0], y[1], t[0], unit, t[1]]))
+    def moved(t):
+        return dyn(jnp.concatenate([y[:2], t]))
 
     def jacobian(t):
-        J = jax.jacfwd(at_unit_speed)(t)
-        return J, (J, at_unit_speed(t))
+        J = jax.jacfwd(moved)(t)
+        return J, J
 
-    # D1[i, a, b] = ∂²x_{k+1,i}/∂t_a∂t_b and J1[i, a] = ∂x_{k+1,i}/∂t_a at v = 1, t = (θ, ω)
-    D1, (J1, x1) = jax.jacfwd(jacobian, has_aux=True)(jnp.stack([y[2], y[4]]))
-    v, zero = y[3], jnp.zeros((), dt)
-    m = x1[:2] - y[:2]  # the position's increments at v = 1: ∂(px, py)'/∂v
-    moved = jnp.stack([v * J1[:2, 0], m, v * J1[:2, 1]], axis=1)
-    heading = jnp.stack([J1[2, 0], zero, J1[2, 1]])
-    J = jnp.concatenate([jnp.eye(3, 2, dtype=dt), jnp.concatenate([moved, heading[None]])], axis=1)
-
-    def curvature(Di, Ji, scale):
-        """A row's (3, 3) in (θ, v, ω): scale·Di on (θ, ω), its mixed v-terms Ji."""
-        return jnp.stack(
-            [
-                jnp.stack([scale * Di[0, 0], Ji[0], scale * Di[0, 1]]),
-                jnp.stack([Ji[0], zero, Ji[1]]),
-                jnp.stack([scale * Di[1, 0], Ji[1], scale * Di[1, 1]]),
-            ]
-        )
-
-    still = jnp.zeros(2, dt)  # the heading's mixed v-terms
-    D = jnp.stack([curvature(D1[0], J1[0], v), curvature(D1[1], J1[1], v), curvature(D1[2], still, unit)])
-    return J, D
+    D, J = jax.jacfwd(jacobian, has_aux=True)(y[2:])  # D[i, j, k] = ∂²x_{k+1,i}/∂t_j∂t_k
+    return jnp.concatenate([jnp.eye(3, 2, dtype=y.dtype), J], axis=1), D
 
 
 def prefix_sum_rollout(w, x0, U):
@@ -288,9 +264,9 @@ def closed_form_rk4():
     return patched(_rk4_derivatives=closed_form_rk4_derivatives)
 
 
-def unit_speed_rk4():
-    """Within: RK4's Jacobian and curvature from :func:`unit_speed_rk4_derivatives`."""
-    return patched(_rk4_derivatives=unit_speed_rk4_derivatives)
+def three_directions():
+    """Within: RK4's Jacobian and curvature from :func:`three_direction_rk4_derivatives`."""
+    return patched(_rk4_derivatives=three_direction_rk4_derivatives)
 
 
 def prefix_sums():
@@ -479,7 +455,7 @@ VARIANTS = {
     "lanes": wider_pools,
     "closed_rk4": closed_form_rk4,
     "rk4_form": classic_rk4,
-    "unit_speed": unit_speed_rk4,
+    "unit_speed": three_directions,
     "prefix_rollout": prefix_sums,
 }
 STATIC_VARIANTS = {

@@ -154,12 +154,13 @@ def test_stagewise_derivatives_equal_autodiff_through_the_rollout(
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * scale
 
 
-@pytest.mark.parametrize("candidate", ["closed_form_rk4_derivatives", "unit_speed_rk4_derivatives"])
+@pytest.mark.parametrize("candidate", ["closed_form_rk4_derivatives", "three_direction_rk4_derivatives"])
 @pytest.mark.parametrize("period", [0.1, 0.37])
 def test_pool_abs_rk4_derivative_candidates_equal_the_solvers(robot, period, candidate):
-    # experiments.pool_ab's closed_rk4 candidate writes the unicycle's RK4 step out by hand,
-    # its unit_speed candidate differentiates the step in (θ, ω) at v = 1; their timings
-    # mean something only if they compute what jaxmpc._rk4_derivatives does: on 500 drawn
+    # experiments.pool_ab's closed_rk4 candidate writes the unicycle's RK4 derivatives out
+    # by hand, and its unit_speed base differentiates the step in three directions (θ, v, ω)
+    # where the code (jaxmpc._rk4_derivatives) takes two at v = 1; the comparisons mean
+    # something only if both compute what the code does, and each holds the other: on 500 drawn
     # stages (any heading, controls beyond the box, two periods), the Jacobian and the
     # second derivatives agree to float64 rounding (1e-13 of their scale).
     from experiments import pool_ab

@@ -384,24 +384,57 @@ def stage_model(
 
 def _rk4_derivatives(dyn, y):
     """RK4's Jacobian ∂x_{k+1}/∂y (3, 5) at y = (px, py, θ, v, ω), ``dyn`` the RK4 step,
-    and its second derivatives in (θ, v, ω) (3, 3, 3), in one forward-over-forward pass
-    of three directions (the Jacobian is the inner pass's value). The unicycle's step does
-    not depend on the position (px, py enter x_{k+1} as themselves): their columns of the
-    Jacobian are [I₂; 0] and every second derivative involving them is zero. Before
-    2026-12-20's sixth session the Jacobian was ``jax.jacfwd`` in all five directions and the curvature
-    ``jax.hessian`` of the weighted step (``experiments.pool_ab``'s ``derivatives`` base);
-    tests/test_jax.py's stage-model test against the Hessian through the rollout checks
-    both, and ``experiments.pool_ab --variant derivatives`` times the change."""
+    and its second derivatives in (θ, v, ω) (3, 3, 3), from one forward-over-forward pass
+    of the step in two directions, (θ, ω), at v = 1 (the Jacobian is the inner pass's
+    value). Three facts of the unicycle's step (:func:`vhmpc_jax.dynamics.unicycle_rk4_step`)
+    give the rest:
 
-    def moved(t):
-        return dyn(jnp.concatenate([y[:2], t]))
+    - the position enters x_{k+1} as itself, so its columns of the Jacobian are [I₂; 0]
+      and every second derivative involving it is zero;
+    - the position's increments are v times a function m(θ, ω) (the step's (Δt/6)·v), so
+      ∂/∂v = m, ∂/∂θ = v ∂_θ m, ∂²/∂v² = 0, ∂²/∂v∂θ = ∂_θ m and ∂²/∂θ² = v ∂²_θ m, and
+      likewise for ω;
+    - the heading does not depend on v.
+
+    Before 2026-12-24's second session the pass ran in the three directions (θ, v, ω)
+    (``experiments.pool_ab --variant unit_speed``'s base, 1.01-1.04× the wall time at
+    batch 2000: docs/speed.md, "Two candidates, and the longest episode's solves"), and
+    before 2026-12-20's sixth session the Jacobian was ``jax.jacfwd`` in all five
+    directions and the curvature ``jax.hessian`` of the weighted step (``--variant
+    derivatives``). tests/test_jax.py holds this form to the three-direction pass and to
+    the closed form on drawn stages, and its stage-model test holds the stage model to the
+    Hessian through the rollout."""
+    dt = y.dtype
+    unit = jnp.ones((), dt)
+
+    def at_unit_speed(t):
+        return dyn(jnp.stack([y[0], y[1], t[0], unit, t[1]]))
 
     def jacobian(t):
-        J = jax.jacfwd(moved)(t)
-        return J, J
+        J = jax.jacfwd(at_unit_speed)(t)
+        return J, (J, at_unit_speed(t))
 
-    D, J = jax.jacfwd(jacobian, has_aux=True)(y[2:])  # D[i, j, k] = ∂²x_{k+1,i}/∂t_j∂t_k
-    return jnp.concatenate([jnp.eye(3, 2, dtype=y.dtype), J], axis=1), D
+    # D1[i, a, b] = ∂²x_{k+1,i}/∂t_a∂t_b and J1[i, a] = ∂x_{k+1,i}/∂t_a at v = 1, t = (θ, ω)
+    D1, (J1, x1) = jax.jacfwd(jacobian, has_aux=True)(jnp.stack([y[2], y[4]]))
+    v, zero = y[3], jnp.zeros((), dt)
+    m = x1[:2] - y[:2]  # the position's increments at v = 1: ∂(px, py)'/∂v
+    moved = jnp.stack([v * J1[:2, 0], m, v * J1[:2, 1]], axis=1)
+    heading = jnp.stack([J1[2, 0], zero, J1[2, 1]])
+    J = jnp.concatenate([jnp.eye(3, 2, dtype=dt), jnp.concatenate([moved, heading[None]])], axis=1)
+
+    def curvature(Di, Ji, scale):
+        """A row's (3, 3) in (θ, v, ω): scale·Di on (θ, ω), its mixed v-terms Ji."""
+        return jnp.stack(
+            [
+                jnp.stack([scale * Di[0, 0], Ji[0], scale * Di[0, 1]]),
+                jnp.stack([Ji[0], zero, Ji[1]]),
+                jnp.stack([scale * Di[1, 0], Ji[1], scale * Di[1, 1]]),
+            ]
+        )
+
+    still = jnp.zeros(2, dt)  # the heading's mixed v-terms
+    D = jnp.stack([curvature(D1[0], J1[0], v), curvature(D1[1], J1[1], v), curvature(D1[2], still, unit)])
+    return J, D
 
 
 def _rk4_curvature(dyn, y, D, wv):
