@@ -50,37 +50,25 @@ from vhmpc_jax.solvers import jaxmpc
 from vhmpc_jax.solvers.ipopt import IpoptMPC
 
 
-def closed_loop(robot, st, params):
-    """The episode's steps: a list of (carry before, step problem, solution, grown)."""
+def closed_loop(robot, st, params, steps: int | None = None):
+    """The episode's first ``steps`` control steps (all by default): a list of (carry
+    before, step problem, solution, grown)."""
     loop = Loop(robot, st, params)
 
     @jax.jit
     def one(c):
         q = loop.prepare(c)
-        grown = loop.grown(c, q)
-        sol = jaxmpc.solve(
-            loop.w,
-            loop.obs,
-            c.x,
-            params.goal,
-            q.n_solver,
-            q.Ug,
-            q.lam_g,
-            st.solver,
-            warm=c.has_prev,
-            zb0=loop.box_duals(q),
-            grown=grown,
-        )
-        return loop.finish(c, q, sol)[0], q, sol, grown
+        sol = loop.solve(c, q)
+        return loop.finish(c, q, sol)[0], q, sol, loop.grown(c, q)
 
-    c, steps = loop.init(), []
-    for _ in range(st.steps):
+    c, out = loop.init(), []
+    for _ in range(st.steps if steps is None else steps):
         c_next, q, sol, grown = one(c)
         if not bool(q.solve_now):
             break
-        steps.append((c, q, sol, bool(grown)))
+        out.append((c, q, sol, bool(grown)))
         c = c_next
-    return loop, steps
+    return loop, out
 
 
 def limiting_row(s: np.ndarray, ds: np.ndarray, tau: float, N: int, rows: int) -> str:

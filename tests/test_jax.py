@@ -215,10 +215,10 @@ def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
     robot_b, train, stc = bench.training_setup([])
     longest = np.array([[0.31431728, 18]])
     params = jax.tree.map(lambda a: a[0], bench.population_params(robot_b, train, longest))
-    loop, steps = grown_solve.closed_loop(robot_b, stc, params)
-    its = [int(sol.iterations) for _, _, sol, _ in steps[:70]]
-    long_ = [i for i, (_, _, _, g) in enumerate(steps[:70]) if g and its[i] >= 40]
-    kept = [i for i, (_, _, _, g) in enumerate(steps[:70]) if not g and i > 0]
+    loop, steps = grown_solve.closed_loop(robot_b, stc, params, steps=70)
+    its = [int(sol.iterations) for _, _, sol, _ in steps]
+    long_ = [i for i, (_, _, _, g) in enumerate(steps) if g and its[i] >= 40]
+    kept = [i for i, (_, _, _, g) in enumerate(steps) if not g and i > 0]
     assert long_ and kept
     for i in (long_[0], kept[-1]):
         c, q, sol, _ = steps[i]

@@ -390,10 +390,9 @@ class Loop:
         """The box multipliers the solve starts from (None, restarted: Options.warm_box_duals off)."""
         return q.lam_box_g if self.st.solver.warm_box_duals else None
 
-    def step(self, c: Carry, _i=None):
-        """One control step with a whole solve."""
-        q = self.prepare(c)
-        sol = jaxmpc.solve(
+    def solve(self, c: Carry, q: StepProblem) -> jaxmpc.Solution:
+        """The whole solve of the step prepared as ``q`` from carry ``c``."""
+        return jaxmpc.solve(
             self.w,
             self.obs,
             c.x,
@@ -406,7 +405,11 @@ class Loop:
             zb0=self.box_duals(q),
             grown=self.grown(c, q),
         )
-        return self.finish(c, q, sol)
+
+    def step(self, c: Carry, _i=None):
+        """One control step with a whole solve."""
+        q = self.prepare(c)
+        return self.finish(c, q, self.solve(c, q))
 
 
 def trace_of(recs, final: Carry) -> Trace:
