@@ -104,6 +104,7 @@ def replay(loop: Loop, st, c, q) -> tuple[list[str], int]:
     lines = []
     for k in range(st.solver.iters):
         lin = linearized(s)
+        s = jaxmpc.at_duals(s, lin)  # (a first iterate's box duals: Options.box_dual_estimate)
         e0 = float(pb.kkt_error(lin.gl, lin.gu, s.s, s.z, 0.0))
         if bool(lin.done):
             lines.append(f"{k:3d}  E_0 {e0:.2e} <= tol: converged")

@@ -328,9 +328,10 @@ def first_trial_counts(robot, st, p, lanes0, passes: int):
     def rejected(p, ln):
         pb = pool._problem(pool.Loop(robot, st, p), ln.c, ln.q)
         lin = jaxmpc._linearized(pb, ln.it)
-        step = pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu)
-        tr = jaxmpc._trial(pb, ln.it, lin, step)
-        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st.solver.alphas[0])[2]
+        it = jaxmpc.at_duals(ln.it, lin)
+        step = pb.step(lin.model, lin.gu, it.u, it.s, it.z, lin.mu)
+        tr = jaxmpc._trial(pb, it, lin, step)
+        m = jaxmpc._candidate(pb, it, lin.mu, tr, st.solver.alphas[0])[2]
         return ln.busy & ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
 
     return replayed_counts(robot, st, jax.vmap(rejected, axis_name=batched.BATCH_AXIS), p, lanes0, passes)

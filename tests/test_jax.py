@@ -955,9 +955,10 @@ def test_gathered_inertia_correction_and_trial_points_give_every_lane_its_own_it
     def needs_of(p, ln):
         pb = pool._problem(pool.Loop(robot, st_, p), ln.c, ln.q)
         lin = jaxmpc._linearized(pb, ln.it)
+        it = jaxmpc.at_duals(ln.it, lin)
         indefinite = ~pool._lane_system(robot, st_, p, ln)[1].definite
-        tr = jaxmpc._trial(pb, ln.it, lin, pb.step(lin.model, lin.gu, ln.it.u, ln.it.s, ln.it.z, lin.mu))
-        m = jaxmpc._candidate(pb, ln.it, lin.mu, tr, st_.solver.alphas[0])[2]
+        tr = jaxmpc._trial(pb, it, lin, pb.step(lin.model, lin.gu, it.u, it.s, it.z, lin.mu))
+        m = jaxmpc._candidate(pb, it, lin.mu, tr, st_.solver.alphas[0])[2]
         rejected = ~lin.done & ~jaxmpc.first_accepted(m[None], tr.m0)
         return ln.busy & indefinite, ln.busy & rejected
 
@@ -993,7 +994,7 @@ def _chosen_fn():
         K = ms.shape[0]
         st_ = jaxmpc._State(jnp.full(2, -1.0), jnp.ones(4), jnp.ones(4), jnp.asarray(1e-2), jnp.asarray(1.0))
         lin = jaxmpc.Linearized(
-            jnp.asarray(0.0), jnp.ones(4), jnp.zeros(2), None, jnp.asarray(1e-2), jnp.asarray(False)
+            jnp.asarray(0.0), jnp.ones(4), jnp.zeros(2), None, jnp.asarray(1e-2), jnp.asarray(False), st_.z
         )
         tr = jaxmpc.Trial(
             jnp.ones(2), jnp.zeros(4), jnp.zeros(4), jnp.asarray(1.0), jnp.asarray(1.0), jnp.asarray(1.0), m0
@@ -1520,3 +1521,92 @@ def test_a_solve_ends_where_its_model_finds_it_converged_without_a_last_newton_s
     got, want = _both_loops(train, robot, iters)(x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
     for name, a, b in zip(("u", "s", "z", "mu", "iterations"), got, want, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b)), (name, np.asarray(a), np.asarray(b))
+
+
+_ESTIMATES: dict = {}
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, N_MAX), warm=st.booleans())
+def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_toward_stationarity(
+    train, robot, seed, n, warm
+):
+    # Options.box_dual_estimate: at a warm start's first iterate (clear of every obstacle)
+    # the duals of the box rows whose controls sit on their bound rise to the stationarity
+    # estimate; the model, the rows and every other dual are those of the iterate, and
+    # the Lagrangian's gradient in the controls shrinks on every control (on a raised row
+    # to the opposite row's dual). Elsewhere (a cold start, or one entering an obstacle)
+    # the iteration's start is bit for bit the option's absence.
+    w, obs, x0, goal, U, Z = _drawn_start(train, robot, seed)
+    if not _ESTIMATES:
+        on, off = jaxmpc.Options(box_dual_estimate=True), jaxmpc.Options()
+
+        def both(x0, n, U, Z, warm):
+            out = []
+            for opt in (on, off):
+                pb = jaxmpc._Problem(w, obs, x0, goal, n, opt, N_MAX)
+                it = jaxmpc._start(pb, U, Z, warm)
+                out.append((it, jaxmpc._linearized(pb, it)))
+            return out
+
+        _ESTIMATES["fn"] = jax.jit(both)
+    (it, lin), (it0, lin0) = _ESTIMATES["fn"](x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
+    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(), N_MAX)
+    clear = float(jnp.min(pb.g(it0.u)[: pb.d_rows])) >= -jaxmpc.FEASIBLE_TOL
+    assert bool(it.first) == (warm and clear)
+    assert np.array_equal(np.asarray(lin.gu), np.asarray(lin0.gu))
+    assert np.array_equal(np.asarray(lin0.z), np.asarray(it0.z))
+    if not bool(it.first):
+        for a, b in zip(jax.tree.leaves(lin), jax.tree.leaves(lin0), strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b))
+        return
+    d, n2 = pb.d_rows, 2 * N_MAX
+    z, z0, gu = np.asarray(lin.z), np.asarray(lin0.z), np.asarray(lin.gu)
+    on_bound = np.concatenate([np.zeros(d, bool), gu[d:] <= jaxmpc.Options().slack0])
+    assert on_bound.any()  # the drawn controls overshoot the box: some are clipped to it
+    assert np.array_equal(z[~on_bound], z0[~on_bound])
+    assert np.all(z[on_bound] >= z0[on_bound])
+    gl, gl0 = np.asarray(lin.gl), np.asarray(lin0.gl)
+    assert np.all(np.abs(gl) <= np.abs(gl0) * (1 + 1e-12) + 1e-12)
+    lo, hi = z[d : d + n2], z[d + n2 :]
+    raised_lo, raised_hi = (z > z0)[d : d + n2], (z > z0)[d + n2 :]
+    scale = 1e-12 * (1 + np.abs(gl0).max())
+    assert np.all(np.abs(gl[raised_lo]) <= hi[raised_lo] + scale)
+    assert np.all(np.abs(gl[raised_hi]) <= lo[raised_hi] + scale)
+
+
+def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(train, robot):
+    # A warm start whose controls sit on their bound (the robot cruises at v_max) with the
+    # box's duals restarted at μ/s: without the estimate the first Newton step leaves the
+    # box and is cut, mostly to a few per cent, by the fraction to the boundary; with it the first
+    # step is whole, the solves take fewer iterations, and both reach the same solution
+    # (tolerance 1e-6 on the controls in use, as the box multipliers' warm-start test).
+    n = 8
+    w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
+    probs = _ipopt_problems(train, robot, n, False, every=15)
+    x0 = jnp.asarray(np.array([p[0] for p in probs]))
+    U0 = jnp.asarray(np.array([np.vstack([p[1].U, np.repeat(p[1].U[-1:], N_MAX - n, 0)]) for p in probs]))
+    zeros = jnp.zeros((len(probs), N_MAX, CAP))
+    cold = jax.jit(jax.vmap(lambda x, U, z: jaxmpc.solve(w, obs, x, goal, n, U, z)))(x0, U0, zeros)
+    assert np.all(np.asarray(cold.feasible))
+
+    def warm_solve(opt):
+        def one(x, U, z):
+            pb = jaxmpc._Problem(w, obs, x, goal, n, opt, N_MAX)
+            it = jaxmpc._start(pb, U, z, True)
+            lin = jaxmpc._linearized(pb, it)
+            _, (alpha, kept) = jaxmpc._newton_stepped(pb, it, lin)
+            return jaxmpc.solve(w, obs, x, goal, n, U, z, opt, warm=True), jnp.where(kept, alpha, 0.0)
+
+        return jax.jit(jax.vmap(one))(x0, cold.U, cold.lam)
+
+    (est, step), (plain, step0) = (warm_solve(jaxmpc.Options(box_dual_estimate=b)) for b in (True, False))
+    on_bound = np.any(np.isclose(np.asarray(cold.U)[:, :n, 0], robot.v_max, rtol=0, atol=1e-6), axis=1)
+    assert on_bound.sum() >= 3, on_bound
+    assert np.all(np.asarray(step)[on_bound] >= 0.99), np.asarray(step)[on_bound]
+    cut = np.asarray(step0)[on_bound]
+    assert np.median(cut) <= 0.05 and np.all(cut <= 0.5), cut
+    for sol in (est, plain):
+        assert np.all(np.asarray(sol.feasible))
+        assert np.abs(np.asarray(sol.U - cold.U)[:, :n]).max() <= 1e-6
+    assert np.asarray(est.iterations).mean() < np.asarray(plain.iterations).mean()

@@ -148,7 +148,7 @@ def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     :class:`jaxmpc.RiccatiSystem`); ``~system.definite``: the system needs the inertia correction."""
     pb = _problem(Loop(robot, st, p), lane.c, lane.q)
     lin = jaxmpc._linearized(pb, lane.it)
-    return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lane.it.z, lin.mu)
+    return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lin.z, lin.mu)
 
 
 def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
@@ -163,6 +163,7 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     in the lanes whose first does not decrease the merit (:func:`other_trials`)."""
     opt = st.solver
     lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
+    lane = lane._replace(it=jaxmpc.at_duals(lane.it, lin))
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     need = lane.busy & ~sys.definite

@@ -611,6 +611,11 @@ class Options(NamedTuple):
     # the reference's IPOPT restarts its. Measured (docs/jax.md): 11 % fewer iterations
     # over the bench's population, but 2 of its 500 episodes more end in a timeout.
     warm_box_duals: bool = False
+    # True: a warm-started solve's first iteration (where the start keeps clear of every
+    # obstacle, as for warm_box_duals) raises the duals of the box rows its controls sit
+    # on (those clipped to a bound: row value ≤ slack0) to the stationarity estimate of the
+    # model at the start, max(z, ±(∇f − J_cᵀ z_c)) (see _estimated_box_duals).
+    box_dual_estimate: bool = False
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
     # "fixed": μ ← max(mu_factor·μ, mu_min) after every iteration, `iters` of them (the
     # default; a static trip count, so reverse-mode autodiff can go through the solve).
@@ -947,6 +952,7 @@ class _State(NamedTuple):
     mu: jax.Array
     nu: jax.Array
     done: jax.Array | bool = False  # E_0 ≤ tol (the "monotone" strategy's end), then frozen
+    first: jax.Array | bool = False  # the box duals are estimated at this iterate (Options.box_dual_estimate)
 
 
 def prefix_rows(N: int, Nk: int, C: int) -> np.ndarray:
@@ -998,7 +1004,10 @@ def _start(pb: _Problem, U0, z0, warm, zb0=None, grown=False) -> _State:
     if opt.mu0_grown is not None:
         mu = jnp.where(warm & grown, jnp.asarray(opt.mu0_grown, u.dtype), mu)
     z = jnp.maximum(z, mu / s)
-    return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False))
+    first = jnp.asarray(False)
+    if opt.box_dual_estimate:
+        first = jnp.asarray(warm) & (jnp.min(g[: pb.d_rows], initial=jnp.inf) >= -FEASIBLE_TOL)
+    return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False), first)
 
 
 def _merit_weight(pb: _Problem, s, z, mu, gu, slope, ds):
@@ -1033,20 +1042,47 @@ class Linearized(NamedTuple):
     model: StageModel | Derivatives
     mu: jax.Array
     done: jax.Array
+    z: jax.Array  # the iteration's duals: the iterate's, or with its box rows' estimated
+
+
+def _estimated_box_duals(pb: _Problem, st: _State, gu, gl):
+    """(z, ∇_u L) with the box rows' duals raised, at a first iterate (``st.first``), to
+    the stationarity estimate on the rows whose controls sit on their bound (value ≤
+    slack0: the warm start clipped there). The box rows enter ∇_u L as −(z_lo − z_hi), so
+    r = ∇_u L + z_lo − z_hi is ∇f − J_cᵀ z_c and stationarity asks z_lo − z_hi = r. A
+    restarted dual (μ/s) is far below it where the robot cruises on a bound: the first
+    Newton step then leaves the box and is cut to ~1 % by the fraction to the boundary."""
+    d, n2 = pb.d_rows, 2 * pb.N
+    zlo, zhi = st.z[d : d + n2], st.z[d + n2 :]
+    r = gl + (zlo - zhi)
+    at_lo = st.first & (gu[d : d + n2] <= pb.opt.slack0)
+    at_hi = st.first & (gu[d + n2 :] <= pb.opt.slack0)
+    zlo = jnp.where(at_lo, jnp.maximum(zlo, r), zlo)
+    zhi = jnp.where(at_hi, jnp.maximum(zhi, -r), zhi)
+    return jnp.concatenate([st.z[:d], zlo, zhi]), r - (zlo - zhi)
 
 
 def _linearized(pb: _Problem, st: _State) -> Linearized:
     """The first part of an iteration: the model at the iterate, the end test (E_0 ≤ tol)
-    and the barrier rule's μ (the monotone rule's, or Mehrotra's probing)."""
+    and the barrier rule's μ (the monotone rule's, or Mehrotra's probing). The rest of the
+    iteration takes its duals from the result's ``z`` (:func:`at_duals`)."""
     opt = pb.opt
     f0, gu, gl, model = pb.linearize(st.u, st.z)
+    z = st.z
+    if opt.box_dual_estimate:
+        z, gl = _estimated_box_duals(pb, st, gu, gl)
     done, mu = jnp.asarray(False), st.mu
     if opt.mu_strategy in ("monotone", "probing"):
-        done = pb.kkt_error(gl, gu, st.s, st.z, 0.0) <= opt.tol
-        mu = _monotone_mu(pb, gl, gu, st.s, st.z, mu)
+        done = pb.kkt_error(gl, gu, st.s, z, 0.0) <= opt.tol
+        mu = _monotone_mu(pb, gl, gu, st.s, z, mu)
     if opt.mu_strategy == "probing":
-        mu = _probing_mu(pb, model, gu, st, mu)
-    return Linearized(f0, gu, gl, model, mu, done)
+        mu = _probing_mu(pb, model, gu, st._replace(z=z), mu)
+    return Linearized(f0, gu, gl, model, mu, done, z)
+
+
+def at_duals(st: _State, lin: Linearized) -> _State:
+    """The iterate with the duals of its iteration (:attr:`Linearized.z`)."""
+    return st._replace(z=lin.z)
 
 
 # The probing rule's largest μ: mu0_grown's, the largest a solve starts from.
@@ -1081,6 +1117,7 @@ def _iteration(pb: _Problem, st: _State):
 
 def _newton_stepped(pb: _Problem, st: _State, lin: Linearized):
     """The rest of an iteration from its start ``lin``: the Newton step, then :func:`_stepped`."""
+    st = at_duals(st, lin)
     return _stepped(pb, st, lin, pb.step(lin.model, lin.gu, st.u, st.s, st.z, lin.mu))
 
 
@@ -1114,7 +1151,7 @@ def _trial(pb: _Problem, st: _State, lin: Linearized, step) -> Trial:
     (:meth:`_Problem.step`): the merit weight, the duals' step, the fraction to the
     boundary and the merit at the iterate."""
     opt = pb.opt
-    u, s, z, _, nu, _ = st
+    s, z, nu = st.s, st.z, st.nu
     mu = lin.mu
     du, ds, slope = step
     nu = jnp.maximum(nu, jax.lax.stop_gradient(_merit_weight(pb, s, z, mu, lin.gu, slope, ds)))
