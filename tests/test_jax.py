@@ -601,13 +601,16 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
 def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(train, robot):
     # Solution.lam_box are the input box's multipliers: re-solving a problem from its own
     # solution with them (zb0) takes fewer iterations than with the box's duals restarted,
-    # to the same solution (tolerance 1e-6 on the controls in use, far below the issue's 0.02).
-    # A warm start that enters an obstacle ignores them: bit for bit the restarted solve.
+    # to the same solution (each ends at E_0 ≤ 1e-6: the controls in use agree to 1e-5, far
+    # below the issue's 0.02). A warm start that enters an obstacle ignores them: bit for bit the restarted solve.
+    # (Without the box duals' estimate, which gives a restarted solve much of what they give:
+    # the test below.)
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
+    opt = jaxmpc.Options(box_dual_estimate=False)
     solve_batch = jax.jit(
         jax.vmap(
-            lambda x, U, z, zb, warm: jaxmpc.solve(w, obs, x, goal, n, U, z, warm=warm, zb0=zb),
+            lambda x, U, z, zb, warm: jaxmpc.solve(w, obs, x, goal, n, U, z, opt, warm=warm, zb0=zb),
             in_axes=(0, 0, 0, 0, None),
         )
     )
@@ -631,8 +634,8 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     warm = solve_batch(x0, a.U, a.lam, a.lam_box, True)
     restarted = solve_batch(x0, a.U, a.lam, zb_zeros, True)
     # over the stages in use (a padded stage's control has no cost: any point of its box)
-    assert np.abs(np.asarray(warm.U - a.U)[:, :n]).max() <= 1e-6
-    assert np.abs(np.asarray(restarted.U - a.U)[:, :n]).max() <= 1e-6
+    assert np.abs(np.asarray(warm.U - a.U)[:, :n]).max() <= 1e-5
+    assert np.abs(np.asarray(restarted.U - a.U)[:, :n]).max() <= 1e-5
     assert np.asarray(warm.iterations).mean() < np.asarray(restarted.iterations).mean()
     # full speed into the training box from just outside it: the start is infeasible
     box = next(o for o in train.obstacles if o.kind == "box")
@@ -1539,7 +1542,7 @@ def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_towa
     # the iteration's start is bit for bit the option's absence.
     w, obs, x0, goal, U, Z = _drawn_start(train, robot, seed)
     if not _ESTIMATES:
-        on, off = jaxmpc.Options(box_dual_estimate=True), jaxmpc.Options()
+        on, off = jaxmpc.Options(box_dual_estimate=True), jaxmpc.Options(box_dual_estimate=False)
 
         def both(x0, n, U, Z, warm):
             out = []
@@ -1551,7 +1554,7 @@ def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_towa
 
         _ESTIMATES["fn"] = jax.jit(both)
     (it, lin), (it0, lin0) = _ESTIMATES["fn"](x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
-    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(), N_MAX)
+    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(box_dual_estimate=False), N_MAX)
     clear = float(jnp.min(pb.g(it0.u)[: pb.d_rows])) >= -jaxmpc.FEASIBLE_TOL
     assert bool(it.first) == (warm and clear)
     assert np.array_equal(np.asarray(lin.gu), np.asarray(lin0.gu))
@@ -1580,7 +1583,7 @@ def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(tr
     # box's duals restarted at μ/s: without the estimate the first Newton step leaves the
     # box and is cut, mostly to a few per cent, by the fraction to the boundary; with it the first
     # step is whole, the solves take fewer iterations, and both reach the same solution
-    # (tolerance 1e-6 on the controls in use, as the box multipliers' warm-start test).
+    # (each ends at E_0 ≤ 1e-6: their controls in use agree to 1e-5, far below the issue's 0.02).
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
     probs = _ipopt_problems(train, robot, n, False, every=15)
@@ -1608,5 +1611,5 @@ def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(tr
     assert np.median(cut) <= 0.05 and np.all(cut <= 0.5), cut
     for sol in (est, plain):
         assert np.all(np.asarray(sol.feasible))
-        assert np.abs(np.asarray(sol.U - cold.U)[:, :n]).max() <= 1e-6
+        assert np.abs(np.asarray(sol.U - cold.U)[:, :n]).max() <= 1e-5
     assert np.asarray(est.iterations).mean() < np.asarray(plain.iterations).mean()

@@ -611,11 +611,15 @@ class Options(NamedTuple):
     # the reference's IPOPT restarts its. Measured (docs/jax.md): 11 % fewer iterations
     # over the bench's population, but 2 of its 500 episodes more end in a timeout.
     warm_box_duals: bool = False
-    # True: a warm-started solve's first iteration (where the start keeps clear of every
-    # obstacle, as for warm_box_duals) raises the duals of the box rows its controls sit
-    # on (those clipped to a bound: row value ≤ slack0) to the stationarity estimate of the
-    # model at the start, max(z, ±(∇f − J_cᵀ z_c)) (see _estimated_box_duals).
-    box_dual_estimate: bool = False
+    # True (the default since 2026-12-24's third session): a warm-started solve's first
+    # iteration (where the start keeps clear of every obstacle, as for warm_box_duals)
+    # raises the duals of the box rows its controls sit on (those clipped to a bound: row
+    # value ≤ slack0) to the stationarity estimate of the model at the start,
+    # max(z, ±(∇f − J_cᵀ z_c)) (see _estimated_box_duals). Restarted at μ/s, those duals
+    # are ~1e3 too small where the robot cruises at v_max: the first Newton step leaves
+    # the box and is cut to ~1 % (docs/speed.md, "The first iteration and the barrier's
+    # pace"). False: the solver before.
+    box_dual_estimate: bool = True
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
     # "fixed": μ ← max(mu_factor·μ, mu_min) after every iteration, `iters` of them (the
     # default; a static trip count, so reverse-mode autodiff can go through the solve).
@@ -629,7 +633,11 @@ class Options(NamedTuple):
     # (docs/speed.md, "Large batches"), so it is not the default.
     # Reverse-mode autodiff through the iterations needs "fixed" (or differentiable=True).
     mu_strategy: str = "monotone"
-    kappa_eps: float = 10.0
+    # The monotone rule lowers μ once E_μ ≤ kappa_eps·μ: 100 since 2026-12-24's third
+    # session (IPOPT's barrier_tol_factor, 10, before): along the closed loops the kept
+    # solves then take 3 Newton steps instead of 4, to the same solutions (docs/speed.md,
+    # "The first iteration and the barrier's pace").
+    kappa_eps: float = 100.0
     kappa_mu: float = 0.2
     theta_mu: float = 1.5
     # E_0 at which a solve ends: IPOPT's acceptable_tol (1e-6), not its tol (1e-8, which the
