@@ -3,7 +3,7 @@
 
     python -m experiments.pool_ab --variant products [--batch 2000]
                                   [--order base,new,new,base,base,new] [--ipopt-check K]
-                                  [--out DIR]
+                                  [--evaluator] [--out DIR]
 
 The machines these figures come from change speed by up to 1.5x within the hour, and two
 bench runs one after the other differ by that much: a change of 10 % is not seen that
@@ -16,7 +16,10 @@ and the mean of ``new`` over ``base``, and which fields of the two first calls' 
 are equal to the bit (``same_fields``; the largest difference of the others). With
 ``--ipopt-check K`` (for a variant that changes outcomes) the IPOPT reference then runs
 the K episodes whose base and new paths part most, and each one's Hausdorff distance
-to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``):
+to IPOPT's path under both is printed (``ipopt_check``). Both pools are unclassed at
+:func:`vhmpc_jax.loop.pool.default_lanes`; with ``--evaluator`` both take the layout the
+bench and the tuner's evaluator take (:func:`vhmpc_jax.loop.pool.evaluator_layout`:
+horizon classes at batch 2000). Variants (``--variant``):
 
 - ``products``: ``base`` multiplies the small matrices of the loops over the stages (the
   Riccati recursions, the LQ forward pass, the stage model's adjoint) with ``@`` (one dot
@@ -66,8 +69,12 @@ to IPOPT's path under both is printed (``ipopt_check``). Variants (``--variant``
   zero (``Static.plain_only=False``), ``new`` leaves it out (as the bench's setup does).
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
+- ``barrier``: ``base`` is the solver before 2026-12-24's third session: a warm start's
+  box duals restarted at μ/s and left there (``Options.box_dual_estimate=False``) and
+  IPOPT's barrier_tol_factor (``kappa_eps=10``); ``new`` estimates those duals at the
+  first iterate and lowers μ once E_μ ≤ 100 μ (the defaults).
 
-The first twelve change code (a context manager around ``base``'s tracing), the last three
+The first twelve change code (a context manager around ``base``'s tracing), the last four
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -462,6 +469,7 @@ STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
     "plain": lambda st: st._replace(plain_only=False),
     "grown": lambda st: st._replace(solver=st.solver._replace(mu0_grown=None)),
+    "barrier": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate=False, kappa_eps=10.0)),
 }
 
 
@@ -484,6 +492,9 @@ def main(argv: list[str] | None = None) -> int:
         metavar="K",
         help="run the IPOPT reference on the K episodes whose base and new paths part most",
     )
+    ap.add_argument(
+        "--evaluator", action="store_true", help="both pools in the evaluator's layout (horizon classes)"
+    )
     ap.add_argument("--out", default="runs/pool_ab")
     args = ap.parse_args(argv)
     order = args.order.split(",")
@@ -497,8 +508,14 @@ def main(argv: list[str] | None = None) -> int:
         # each runner traces (and compiles) at its first call, under its variant's code
         ctx, st_run = base_of(args.variant, st) if name == "base" else (contextlib.nullcontext(), st)
         with ctx:
-            lanes[name] = pool.default_lanes(args.batch, 1)
-            runners[name] = pool.make_pool_runner(robot, st_run, lanes[name], share=True)
+            if args.evaluator:
+                lay = pool.evaluator_layout(args.batch, robot.horizon_min, st.n_max)
+            else:
+                lay = pool.Layout(pool.default_lanes(args.batch, 1), None, None)
+            lanes[name] = lay.lanes
+            runners[name] = pool.make_pool_runner(
+                robot, st_run, lay.lanes, share=True, classes=lay.classes, class_shares=lay.class_shares
+            )
             t0 = time.perf_counter()
             traces[name] = jax.block_until_ready(runners[name](params, args.batch))
             first[name] = time.perf_counter() - t0
@@ -518,6 +535,7 @@ def main(argv: list[str] | None = None) -> int:
             "variant": args.variant,
             "batch": args.batch,
             "lanes": {k: list(v) for k, v in lanes.items()},
+            "evaluator_layout": args.evaluator,
             "first_call_s": first,
             "runs": runs,
             **summary,
