@@ -70,11 +70,13 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``grown``: ``base`` starts a solve after a lengthened horizon from the warm starts' μ
   (``Options.mu0_grown=None``), ``new`` from ``Options.mu0_grown`` (0.3).
 - ``barrier``: ``base`` is the solver before 2026-12-24's third session: a warm start's
-  box duals restarted at μ/s and left there (``Options.box_dual_estimate=False``) and
-  IPOPT's barrier_tol_factor (``kappa_eps=10``); ``new`` estimates those duals at the
-  first iterate and lowers μ once E_μ ≤ 100 μ (the defaults).
+  box duals restarted at μ/s and left to the Newton steps (``Options.box_dual_estimate
+  ="off"``) and IPOPT's barrier_tol_factor (``kappa_eps=10``); ``new`` estimates the box
+  rows' duals (at every iterate, the default) and lowers μ once E_μ ≤ 100 μ.
+- ``box_every``: ``base`` estimates the box rows' duals at a warm start's first iterate
+  only (``Options.box_dual_estimate="first"``), ``new`` at every iterate (the default).
 
-The first twelve change code (a context manager around ``base``'s tracing), the last four
+The first twelve change code (a context manager around ``base``'s tracing), the last five
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -469,7 +471,8 @@ STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
     "plain": lambda st: st._replace(plain_only=False),
     "grown": lambda st: st._replace(solver=st.solver._replace(mu0_grown=None)),
-    "barrier": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate=False, kappa_eps=10.0)),
+    "barrier": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="off", kappa_eps=10.0)),
+    "box_every": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="first")),
 }
 
 

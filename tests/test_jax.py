@@ -607,7 +607,7 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     # solve much of what they give: the test below.)
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
-    opt = jaxmpc.Options(box_dual_estimate=False)
+    opt = jaxmpc.Options(box_dual_estimate="off")
     solve_batch = jax.jit(
         jax.vmap(
             lambda x, U, z, zb, warm: jaxmpc.solve(w, obs, x, goal, n, U, z, opt, warm=warm, zb0=zb),
@@ -1529,22 +1529,29 @@ def test_a_solve_ends_where_its_model_finds_it_converged_without_a_last_newton_s
 _ESTIMATES: dict = {}
 
 
-@settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10_000), n=st.integers(2, N_MAX), warm=st.booleans())
-def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_toward_stationarity(
-    train, robot, seed, n, warm
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(2, N_MAX),
+    warm=st.booleans(),
+    mode=st.sampled_from(["first", "every"]),
+)
+def test_box_dual_estimate_raises_only_the_duals_of_rows_near_their_bound_toward_stationarity(
+    train, robot, seed, n, warm, mode
 ):
-    # Options.box_dual_estimate: at a warm start's first iterate (clear of every obstacle)
-    # the duals of the box rows whose controls sit on their bound rise to the stationarity
-    # estimate; the model, the rows and every other dual are those of the iterate, and
-    # the Lagrangian's gradient in the controls shrinks on every control (on a raised row
-    # to the opposite row's dual). Elsewhere (a cold start, or one entering an obstacle)
-    # the iteration's start is bit for bit the option's absence.
+    # Options.box_dual_estimate: the duals of the box rows it covers rise to the
+    # stationarity estimate ("every": at every iterate, the rows within
+    # box_estimate_rows of their bound; "first": at a warm start's first iterate clear of
+    # every obstacle, the rows whose controls sit on their bound); the model, the rows
+    # and every other dual are those of the iterate, and the Lagrangian's gradient in the
+    # controls shrinks on every control (on a raised row to the opposite row's dual).
+    # Where it covers no row (under "first": a cold start, or one entering an obstacle)
+    # the iteration's start is bit for bit that of "off".
     w, obs, x0, goal, U, Z = _drawn_start(train, robot, seed)
-    if not _ESTIMATES:
-        on, off = jaxmpc.Options(box_dual_estimate=True), jaxmpc.Options(box_dual_estimate=False)
+    if mode not in _ESTIMATES:
+        on, off = jaxmpc.Options(box_dual_estimate=mode), jaxmpc.Options(box_dual_estimate="off")
 
-        def both(x0, n, U, Z, warm):
+        def both(x0, n, U, Z, warm, on=on):
             out = []
             for opt in (on, off):
                 pb = jaxmpc._Problem(w, obs, x0, goal, n, opt, N_MAX)
@@ -1552,23 +1559,25 @@ def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_towa
                 out.append((it, jaxmpc._linearized(pb, it)))
             return out
 
-        _ESTIMATES["fn"] = jax.jit(both)
-    (it, lin), (it0, lin0) = _ESTIMATES["fn"](x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
-    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(box_dual_estimate=False), N_MAX)
+        _ESTIMATES[mode] = jax.jit(both)
+    (it, lin), (it0, lin0) = _ESTIMATES[mode](x0, jnp.asarray(n), U, Z, jnp.asarray(warm))
+    opt = jaxmpc.Options()
+    pb = jaxmpc._Problem(w, obs, x0, goal, n, jaxmpc.Options(box_dual_estimate="off"), N_MAX)
     clear = float(jnp.min(pb.g(it0.u)[: pb.d_rows])) >= -jaxmpc.FEASIBLE_TOL
-    assert bool(it.first) == (warm and clear)
+    assert bool(it.first) == (mode == "first" and warm and clear)
     assert np.array_equal(np.asarray(lin.gu), np.asarray(lin0.gu))
     assert np.array_equal(np.asarray(lin0.z), np.asarray(it0.z))
-    if not bool(it.first):
-        for a, b in zip(jax.tree.leaves(lin), jax.tree.leaves(lin0), strict=True):
-            assert np.array_equal(np.asarray(a), np.asarray(b))
-        return
     d, n2 = pb.d_rows, 2 * N_MAX
     z, z0, gu = np.asarray(lin.z), np.asarray(lin0.z), np.asarray(lin.gu)
-    on_bound = np.concatenate([np.zeros(d, bool), gu[d:] <= jaxmpc.Options().slack0])
-    assert on_bound.any()  # the drawn controls overshoot the box: some are clipped to it
-    assert np.array_equal(z[~on_bound], z0[~on_bound])
-    assert np.all(z[on_bound] >= z0[on_bound])
+    near = opt.box_estimate_rows if mode == "every" else opt.slack0
+    covered = np.concatenate([np.zeros(d, bool), gu[d:] <= near]) & (mode == "every" or bool(it.first))
+    if not covered.any():
+        for a, b in zip(jax.tree.leaves(lin), jax.tree.leaves(lin0), strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b))
+        assert mode == "first" and not bool(it.first)  # the drawn controls overshoot the box
+        return
+    assert np.array_equal(z[~covered], z0[~covered])
+    assert np.all(z[covered] >= z0[covered])
     gl, gl0 = np.asarray(lin.gl), np.asarray(lin0.gl)
     assert np.all(np.abs(gl) <= np.abs(gl0) * (1 + 1e-12) + 1e-12)
     lo, hi = z[d : d + n2], z[d + n2 :]
@@ -1578,7 +1587,15 @@ def test_box_dual_estimate_raises_only_the_duals_of_controls_on_their_bound_towa
     assert np.all(np.abs(gl[raised_hi]) <= lo[raised_hi] + scale)
 
 
-def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(train, robot):
+def test_box_dual_estimate_is_refused_by_name(train, robot):
+    w, obs, x0, goal, U, Z = _drawn_start(train, robot, 0)
+    pb = jaxmpc._Problem(w, obs, x0, goal, 8, jaxmpc.Options(box_dual_estimate="sometimes"), N_MAX)
+    with pytest.raises(ValueError, match="box_dual_estimate 'sometimes': expected one of every, first, off"):
+        jaxmpc._linearized(pb, jaxmpc._start(pb, U, Z, True))
+
+
+@pytest.mark.parametrize("mode", ["first", "every"])
+def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(train, robot, mode):
     # A warm start whose controls sit on their bound (the robot cruises at v_max) with the
     # box's duals restarted at μ/s: without the estimate the first Newton step leaves the
     # box and is cut, mostly to a few per cent, by the fraction to the boundary; with it the first
@@ -1603,7 +1620,7 @@ def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(tr
 
         return jax.jit(jax.vmap(one))(x0, cold.U, cold.lam)
 
-    (est, step), (plain, step0) = (warm_solve(jaxmpc.Options(box_dual_estimate=b)) for b in (True, False))
+    (est, step), (plain, step0) = (warm_solve(jaxmpc.Options(box_dual_estimate=b)) for b in (mode, "off"))
     on_bound = np.any(np.isclose(np.asarray(cold.U)[:, :n, 0], robot.v_max, rtol=0, atol=1e-6), axis=1)
     assert on_bound.sum() >= 3, on_bound
     assert np.all(np.asarray(step)[on_bound] >= 0.99), np.asarray(step)[on_bound]

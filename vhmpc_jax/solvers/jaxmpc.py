@@ -568,6 +568,7 @@ CHOICES = {
     "mu_strategy": ("monotone", "fixed", "probing"),
     "linear_solver": ("riccati", "dense"),
     "inertia_test": ("ipopt", "floor"),
+    "box_dual_estimate": ("every", "first", "off"),
 }
 
 
@@ -611,15 +612,19 @@ class Options(NamedTuple):
     # the reference's IPOPT restarts its. Measured (docs/jax.md): 11 % fewer iterations
     # over the bench's population, but 2 of its 500 episodes more end in a timeout.
     warm_box_duals: bool = False
-    # True (the default since 2026-12-24's third session): a warm-started solve's first
-    # iteration (where the start keeps clear of every obstacle, as for warm_box_duals)
-    # raises the duals of the box rows its controls sit on (those clipped to a bound: row
-    # value ≤ slack0) to the stationarity estimate of the model at the start,
+    # The box rows' duals from the stationarity estimate of the model at the iterate,
     # max(z, ±(∇f − J_cᵀ z_c)) (see _estimated_box_duals). Restarted at μ/s, those duals
-    # are ~1e3 too small where the robot cruises at v_max: the first Newton step leaves
-    # the box and is cut to ~1 % (docs/speed.md, "The first iteration and the barrier's
-    # pace"). False: the solver before.
-    box_dual_estimate: bool = True
+    # are ~1e3 too small where the robot cruises at v_max: a warm start's first Newton
+    # step then leaves the box and is cut to ~1 %; and where the iterations press a
+    # control against its bound (the solves after a lengthened horizon) their Newton
+    # steps are cut likewise, iteration after iteration (docs/speed.md, "The first
+    # iteration and the barrier's pace"). "every" (the default since 2026-12-24's third
+    # session): at every iterate, on the rows within box_estimate_rows of their bound;
+    # "first": at a warm start's first iterate only, where it keeps clear of every
+    # obstacle (as for warm_box_duals), on the rows whose controls sit on their bound
+    # (value ≤ slack0); "off": the solver before.
+    box_dual_estimate: str = "every"
+    box_estimate_rows: float = 0.5
     slack_reset: bool = True  # see _iteration: s ← max(s + αΔs, g(u + αΔu)) on trial points
     # "fixed": μ ← max(mu_factor·μ, mu_min) after every iteration, `iters` of them (the
     # default; a static trip count, so reverse-mode autodiff can go through the solve).
@@ -1013,7 +1018,7 @@ def _start(pb: _Problem, U0, z0, warm, zb0=None, grown=False) -> _State:
         mu = jnp.where(warm & grown, jnp.asarray(opt.mu0_grown, u.dtype), mu)
     z = jnp.maximum(z, mu / s)
     first = jnp.asarray(False)
-    if opt.box_dual_estimate:
+    if opt.box_dual_estimate == "first":
         first = jnp.asarray(warm) & (jnp.min(g[: pb.d_rows], initial=jnp.inf) >= -FEASIBLE_TOL)
     return _State(u, s, z, mu, jnp.asarray(opt.nu, u.dtype), jnp.asarray(False), first)
 
@@ -1054,17 +1059,23 @@ class Linearized(NamedTuple):
 
 
 def _estimated_box_duals(pb: _Problem, st: _State, gu, gl):
-    """(z, ∇_u L) with the box rows' duals raised, at a first iterate (``st.first``), to
-    the stationarity estimate on the rows whose controls sit on their bound (value ≤
-    slack0: the warm start clipped there). The box rows enter ∇_u L as −(z_lo − z_hi), so
-    r = ∇_u L + z_lo − z_hi is ∇f − J_cᵀ z_c and stationarity asks z_lo − z_hi = r. A
-    restarted dual (μ/s) is far below it where the robot cruises on a bound: the first
-    Newton step then leaves the box and is cut to ~1 % by the fraction to the boundary."""
+    """(z, ∇_u L) with the box rows' duals raised to the stationarity estimate
+    (:attr:`Options.box_dual_estimate`): under "every" on the rows within
+    box_estimate_rows of their bound, under "first" at a first iterate (``st.first``) on
+    the rows whose controls sit on their bound (value ≤ slack0: the warm start clipped
+    there). The box rows enter ∇_u L as −(z_lo − z_hi), so r = ∇_u L + z_lo − z_hi is
+    ∇f − J_cᵀ z_c and stationarity asks z_lo − z_hi = r. A dual far below it (a
+    restarted one, μ/s, where the robot cruises on a bound) lets the Newton step leave
+    the box, and the fraction to the boundary cuts the step to a fraction of a per cent.
+    At a solution the estimate is the multiplier of an active bound and below the dual
+    of an inactive one: it changes the path, not the solution."""
+    opt = pb.opt
     d, n2 = pb.d_rows, 2 * pb.N
     zlo, zhi = st.z[d : d + n2], st.z[d + n2 :]
     r = gl + (zlo - zhi)
-    at_lo = st.first & (gu[d : d + n2] <= pb.opt.slack0)
-    at_hi = st.first & (gu[d + n2 :] <= pb.opt.slack0)
+    on, near = (True, opt.box_estimate_rows) if opt.box_dual_estimate == "every" else (st.first, opt.slack0)
+    at_lo = on & (gu[d : d + n2] <= near)
+    at_hi = on & (gu[d + n2 :] <= near)
     zlo = jnp.where(at_lo, jnp.maximum(zlo, r), zlo)
     zhi = jnp.where(at_hi, jnp.maximum(zhi, -r), zhi)
     return jnp.concatenate([st.z[:d], zlo, zhi]), r - (zlo - zhi)
@@ -1077,7 +1088,12 @@ def _linearized(pb: _Problem, st: _State) -> Linearized:
     opt = pb.opt
     f0, gu, gl, model = pb.linearize(st.u, st.z)
     z = st.z
-    if opt.box_dual_estimate:
+    if opt.box_dual_estimate not in CHOICES["box_dual_estimate"]:
+        raise ValueError(
+            f"Options.box_dual_estimate {opt.box_dual_estimate!r}: expected one of "
+            + ", ".join(CHOICES["box_dual_estimate"])
+        )
+    if opt.box_dual_estimate != "off":
         z, gl = _estimated_box_duals(pb, st, gu, gl)
     done, mu = jnp.asarray(False), st.mu
     if opt.mu_strategy in ("monotone", "probing"):
