@@ -3,7 +3,7 @@ on the same problem (docs/jax.md, "Not done yet"; docs/speed.md, "Two candidates
 the longest episode's solves").
 
     python -m experiments.grown_solve [--threshold 0.31431728] [--large-horizon 18]
-                                      [--solve 0] [--min-iterations 40] [--ipopt-log]
+                                      [--solve 0] [--min-iterations 20] [--ipopt-log]
                                       [--solver-option KEY=VALUE ...]
 
 The training scenario in the fixed plant mode with Algorithm 1 at (threshold, expanded
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog=prog, description=about)
     add_individual(ap, 0.31431728, 18)
     ap.add_argument("--solve", type=int, default=0, help="which long lengthened solve (0: the first)")
-    ap.add_argument("--min-iterations", type=int, default=40, help="what counts as a long solve")
+    ap.add_argument("--min-iterations", type=int, default=20, help="what counts as a long solve")
     ap.add_argument("--ipopt-log", action="store_true", help="print IPOPT's iteration log too")
     args = ap.parse_args(argv)
     robot, train, st = bench.command_training_setup(ap, args.solver_option)

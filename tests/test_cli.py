@@ -7,9 +7,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from vhmpc_jax.config import CONFIG_DIR
+from vhmpc_jax.config import CONFIG_DIR, load_scenario
+from vhmpc_jax.obstacles import nearest_distance
 
 SUMMARY_KEYS = {
     "reached_goal",
@@ -25,6 +27,13 @@ SUMMARY_KEYS = {
     "safe_fun",
     "horizons",
 }
+
+
+def _trajectory(path):
+    """(positions (S, 2), horizons (S,)) of a run's trajectory.csv, its solved steps."""
+    with open(path) as f:
+        rows = [r for r in csv.DictReader(f) if r["horizon"]]
+    return np.array([[float(r["x"]), float(r["y"])] for r in rows]), np.array([int(r["horizon"]) for r in rows])
 
 
 def _simulate(tmp_path, *args):
@@ -147,7 +156,19 @@ def test_simulate_with_the_jax_solver_writes_the_same_files(tmp_path):
     )
     assert ref_proc.returncode == 0
     ref = json.loads((ref_out / "summary.json").read_text())
-    assert jax_summary["num_solves"] == ref["num_solves"] and jax_summary["horizons"] == ref["horizons"]
+    assert jax_summary["num_solves"] == ref["num_solves"]
+    # The same horizons, but where Algorithm 1's test "approaching" is a tie: at the
+    # robot's closest point to the box its distance changes by ~1e-8 m between two steps,
+    # below the two solvers' agreement (their paths differ by ~1e-7 m), so either side of
+    # it is right. A tie is a step whose distance change in IPOPT's trajectory.csv is
+    # under 1e-5 m (the file keeps 6 decimals); the paths agree to 1e-5 m throughout.
+    paths = [_trajectory(o / "trajectory.csv") for o in (out, ref_out)]
+    (xy, n), (xy_ref, n_ref) = paths
+    assert xy.shape == xy_ref.shape and np.abs(xy - xy_ref).max() <= 1e-5
+    d = nearest_distance(load_scenario(scenario).obstacles, xy_ref)
+    tie = np.concatenate([[False], np.abs(np.diff(d)) <= 1e-5])
+    assert np.array_equal(n[~tie], n_ref[~tie]) and tie.sum() <= 2, (np.nonzero(n != n_ref)[0], tie.sum())
+    assert jax_summary["horizons"] == n.tolist() and ref["horizons"] == n_ref.tolist()
     assert jax_summary["safe_fun"] == pytest.approx(ref["safe_fun"], rel=0.01)
     bad, _ = _simulate(tmp_path / "bad", "--scenario", scenario, "--solver", "jax", "--horizon", "99")
     assert bad.returncode == 2 and "--horizon" in bad.stderr

@@ -217,7 +217,7 @@ def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
     params = jax.tree.map(lambda a: a[0], bench.population_params(robot_b, train, longest))
     loop, steps = grown_solve.closed_loop(robot_b, stc, params, steps=70)
     its = [int(sol.iterations) for _, _, sol, _ in steps]
-    long_ = [i for i, (_, _, _, g) in enumerate(steps) if g and its[i] >= 40]
+    long_ = [i for i, (_, _, _, g) in enumerate(steps) if g and its[i] >= 20]
     kept = [i for i, (_, _, _, g) in enumerate(steps) if not g and i > 0]
     assert long_ and kept
     for i in (long_[0], kept[-1]):
@@ -1390,7 +1390,9 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
         assert float(sol.violation[padding]) <= 1e-6, padding
         assert bool(sol.feasible[padding]), padding
     # the stalled solve of a fixed weight is not reported as feasible
-    fixed = jaxmpc.Options(nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed", iters=30)
+    fixed = jaxmpc.Options(
+        nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed", iters=30, box_dual_estimate="off"
+    )
     stalled = jax.jit(
         lambda u: jaxmpc.solve(
             w,

@@ -1272,7 +1272,11 @@ def _iterate(pb: _Problem, U0, z0, warm, zb0=None, grown=False):
             (jnp.asarray(0), st0, _linearized(pb, st0)),
         )
         # stalled (st.done) or at the budget: no iteration found E_0 ≤ tol
-        its = k + (lin.done & ~st.done & (k < opt.iters)).astype(k.dtype)
+        found = lin.done & ~st.done & (k < opt.iters)
+        its = k + found.astype(k.dtype)
+        # the duals the end test saw (the box rows' estimated: Options.box_dual_estimate),
+        # as the iteration that finds E_0 ≤ tol keeps them (_chosen; the pool's lanes too)
+        st = jax.tree.map(lambda a, b: jnp.where(found, a, b), at_duals(st, lin), st)
     else:
         raise ValueError(
             f"Options.mu_strategy {opt.mu_strategy!r}: expected 'fixed', 'monotone' or 'probing'"
