@@ -33,7 +33,9 @@ def _trajectory(path):
     """(positions (S, 2), horizons (S,)) of a run's trajectory.csv, its solved steps."""
     with open(path) as f:
         rows = [r for r in csv.DictReader(f) if r["horizon"]]
-    return np.array([[float(r["x"]), float(r["y"])] for r in rows]), np.array([int(r["horizon"]) for r in rows])
+    return np.array([[float(r["x"]), float(r["y"])] for r in rows]), np.array(
+        [int(r["horizon"]) for r in rows]
+    )
 
 
 def _simulate(tmp_path, *args):

@@ -1391,7 +1391,13 @@ def test_face_contact_step_of_the_n2_loop_is_solved_like_ipopt(train, robot):
         assert bool(sol.feasible[padding]), padding
     # the stalled solve of a fixed weight is not reported as feasible
     fixed = jaxmpc.Options(
-        nu=1e4, nu_dual=0.0, nu_max=0.0, slack_reset=False, mu_strategy="fixed", iters=30, box_dual_estimate="off"
+        nu=1e4,
+        nu_dual=0.0,
+        nu_max=0.0,
+        slack_reset=False,
+        mu_strategy="fixed",
+        iters=30,
+        box_dual_estimate="off",
     )
     stalled = jax.jit(
         lambda u: jaxmpc.solve(
