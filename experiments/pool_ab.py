@@ -507,14 +507,14 @@ def main(argv: list[str] | None = None) -> int:
     pop = bench.draw_population(args.batch, 0)
     params = bench.population_params(robot, train, pop)
     runners, first, traces, lanes = {}, {}, {}, {}
+    if args.evaluator:
+        lay = pool.evaluator_layout(args.batch, robot.horizon_min, st.n_max)
+    else:
+        lay = pool.Layout(pool.default_lanes(args.batch, 1), None, None)
     for name in ("base", "new"):
         # each runner traces (and compiles) at its first call, under its variant's code
         ctx, st_run = base_of(args.variant, st) if name == "base" else (contextlib.nullcontext(), st)
         with ctx:
-            if args.evaluator:
-                lay = pool.evaluator_layout(args.batch, robot.horizon_min, st.n_max)
-            else:
-                lay = pool.Layout(pool.default_lanes(args.batch, 1), None, None)
             lanes[name] = lay.lanes
             runners[name] = pool.make_pool_runner(
                 robot, st_run, lay.lanes, share=True, classes=lay.classes, class_shares=lay.class_shares

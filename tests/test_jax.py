@@ -1591,6 +1591,10 @@ def test_box_dual_estimate_raises_only_the_duals_of_rows_near_their_bound_toward
     lo, hi = z[d : d + n2], z[d + n2 :]
     raised_lo, raised_hi = (z > z0)[d : d + n2], (z > z0)[d + n2 :]
     scale = 1e-12 * (1 + np.abs(gl0).max())
+    # a covered row's dual is at least its stationarity estimate r = ∇f − J_cᵀz_c
+    r = gl0 + z0[d : d + n2] - z0[d + n2 :]
+    assert np.all(lo[covered[d : d + n2]] >= r[covered[d : d + n2]] - scale)
+    assert np.all(hi[covered[d + n2 :]] >= -r[covered[d + n2 :]] - scale)
     assert np.all(np.abs(gl[raised_lo]) <= hi[raised_lo] + scale)
     assert np.all(np.abs(gl[raised_hi]) <= lo[raised_hi] + scale)
 
