@@ -227,6 +227,13 @@ class Carry(NamedTuple):
     reached: jax.Array
     collided: jax.Array
     steps: jax.Array
+    # the last solve with a horizon above n_min: its plan, multipliers, state and horizon
+    # (0: none yet), for Options.recall_tol
+    U_long: jax.Array
+    lam_long: jax.Array
+    lam_box_long: jax.Array
+    x_long: jax.Array
+    n_long: jax.Array
 
 
 class StepProblem(NamedTuple):
@@ -242,6 +249,7 @@ class StepProblem(NamedTuple):
     Ug: jax.Array
     lam_g: jax.Array
     lam_box_g: jax.Array
+    recalled: jax.Array  # the warm start is the recalled long plan (Options.recall_tol)
 
 
 class Loop:
@@ -273,6 +281,11 @@ class Loop:
             reached=jnp.asarray(False),
             collided=jnp.asarray(False),
             steps=jnp.asarray(0, jnp.int32),
+            U_long=jnp.zeros((N, 2), dtype),
+            lam_long=jnp.zeros((N, C), dtype),
+            lam_box_long=jnp.zeros((N, 4), dtype),
+            x_long=p.start,
+            n_long=jnp.asarray(0, jnp.int32),
         )
 
     def rule_horizon(self, dist, prev_dist):
@@ -320,7 +333,19 @@ class Loop:
         lam_g = jnp.where(c.has_prev, lam_g, 0.0)
         # the box's multipliers of the grown stages restart (their controls do)
         lam_box_g = jnp.where(c.has_prev & ~grown, lam_box_g, 0.0)
-        return StepProblem(solve_now, at_goal, out_of_time, dist, n, nu, n_solver, Ug, lam_g, lam_box_g)
+        # a lengthened horizon at the state of the last long plan: that plan (Options.recall_tol)
+        tol = st.solver.recall_tol
+        recalled = jnp.asarray(False)
+        if tol is not None:
+            near = jnp.max(jnp.abs(c.x - c.x_long)) <= tol
+            recalled = c.has_prev & (n > c.n_prev) & (c.n_long >= n) & near
+            inside = jnp.arange(N)[:, None] < n
+            Ug = jnp.where(recalled, jnp.where(inside, c.U_long, 0.0), Ug)
+            lam_g = jnp.where(recalled, jnp.where(inside, c.lam_long, 0.0), lam_g)
+            lam_box_g = jnp.where(recalled, jnp.where(inside, c.lam_box_long, 0.0), lam_box_g)
+        return StepProblem(
+            solve_now, at_goal, out_of_time, dist, n, nu, n_solver, Ug, lam_g, lam_box_g, recalled
+        )
 
     def finish(self, c: Carry, q: StepProblem, sol: jaxmpc.Solution):
         """The carry after the step (unchanged but for the end flags where it does not
@@ -358,6 +383,7 @@ class Loop:
             reached=c.reached | (~c.done & q.at_goal),
             collided=c.collided | hit,
             steps=c.steps + solve_now.astype(jnp.int32),
+            **self._long_plan(c, q, sol),
         )
         rec = (
             c.t,
@@ -374,6 +400,21 @@ class Loop:
         )
         return new, rec
 
+    def _long_plan(self, c: Carry, q: StepProblem, sol: jaxmpc.Solution) -> dict:
+        """The carry's long plan after the step: this solve's where it solved (a finite
+        solution) with a horizon above n_min, else the last one's (Options.recall_tol)."""
+        if self.st.solver.recall_tol is None:
+            return {k: getattr(c, k) for k in ("U_long", "lam_long", "lam_box_long", "x_long", "n_long")}
+        now = q.solve_now & sol.ok & (q.n > self.st.n_min)
+        keep = lambda new, old: jnp.where(now, new, old)  # noqa: E731
+        return {
+            "U_long": keep(sol.U, c.U_long),
+            "lam_long": keep(sol.lam, c.lam_long),
+            "lam_box_long": keep(sol.lam_box, c.lam_box_long),
+            "x_long": keep(c.x, c.x_long),
+            "n_long": keep(q.n, c.n_long),
+        }
+
     @staticmethod
     def unsolved(c: Carry, q: StepProblem) -> Carry:
         """The carry after a step that does not solve (``q.solve_now`` False): what
@@ -384,7 +425,7 @@ class Loop:
     def grown(c: Carry, q: StepProblem):
         """Whether Algorithm 1 (or the policy) has lengthened the horizon since the previous
         solve (the solver's ``grown``: Options.mu0_grown)."""
-        return c.has_prev & (q.n > c.n_prev)
+        return c.has_prev & (q.n > c.n_prev) & ~q.recalled
 
     def box_duals(self, q: StepProblem):
         """The box multipliers the solve starts from (None, restarted: Options.warm_box_duals off)."""

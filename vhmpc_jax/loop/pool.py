@@ -499,7 +499,7 @@ def run_pool(
         tree,
         bufs,
         finals,
-        PoolStats(jnp.zeros(1, jnp.int32), jnp.zeros(1, jnp.int32)),
+        PoolStats(*(jnp.zeros(1, jnp.int32),) * 2, *(jnp.zeros((1, K), jnp.int32),) * 2),
         wait_cls,
     )
     lane_cls = [
@@ -509,7 +509,20 @@ def run_pool(
 
     def body(state, i=0):
         lane, lane_p, pending, tree, bufs, finals, stats, wait_cls = state
-        stats = PoolStats(stats.passes + 1, stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32))
+        # (a diagnostic: which class's lanes hold the others' steps up)
+        blocked = jnp.stack(
+            [
+                jnp.any(pending & (wait_cls == k)) & jnp.all(lane.busy[a:b])
+                for k, (a, b) in enumerate(regions[i])
+            ]
+        )
+        stats = PoolStats(
+            stats.passes + 1,
+            stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32),
+            stats.class_lane_passes
+            + jnp.stack([jnp.sum(lane.busy[a:b], dtype=jnp.int32) for a, b in regions[i]])[None],
+            stats.class_blocked + blocked.astype(jnp.int32)[None],
+        )
         lane, rec, row, over, final = passes(lane_p, lane, i)
         ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
         bufs = jax.tree.map(lambda b, r: b.at[ep_rec, jnp.maximum(row, 0)].set(r, mode="drop"), bufs, rec)
@@ -639,12 +652,16 @@ def _regions(widths: tuple[int, ...]) -> tuple[tuple[int, int], ...]:
 
 
 class PoolStats(NamedTuple):
-    """What a pool ran, per device (1,) each: its passes, and its busy lanes summed over
-    them (the interior-point iterations it ran, with the passes that end an episode
-    without a solve)."""
+    """What a pool ran, per device: its passes, and its busy lanes summed over them (the
+    interior-point iterations it ran, with the passes that end an episode without a
+    solve), (1,) each; and the same per horizon class (one class without classes)."""
 
     passes: jax.Array
     lane_passes: jax.Array
+    # (1, K) each: the busy lanes of each horizon class, summed over the passes, and the
+    # passes that began with all of a class's lanes busy and a group of it waiting
+    class_lane_passes: jax.Array
+    class_blocked: jax.Array
 
 
 class _Tree(NamedTuple):
@@ -845,8 +862,12 @@ def make_pool_runner(
             out, ran = jax.tree.map(np.asarray, jitted(*args))
         out = jax.tree.map(lambda a: a[inverse][:count], out)
         if stats:
-            return out, {k: int(np.sum(v)) for k, v in ran._asdict().items()} | {
-                "passes_per_device": ran.passes.tolist()
+            return out, {
+                "passes": int(np.sum(ran.passes)),
+                "lane_passes": int(np.sum(ran.lane_passes)),
+                "passes_per_device": ran.passes.tolist(),
+                "class_lane_passes_per_device": ran.class_lane_passes.tolist(),
+                "class_blocked_per_device": ran.class_blocked.tolist(),
             }
         return out
 
