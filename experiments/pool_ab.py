@@ -75,8 +75,11 @@ horizon classes at batch 2000). Variants (``--variant``):
   rows' duals (at every iterate, the default) and lowers μ once E_μ ≤ 100 μ.
 - ``box_every``: ``base`` estimates the box rows' duals at a warm start's first iterate
   only (``Options.box_dual_estimate="first"``), ``new`` at every iterate (the default).
+- ``recall``: ``base`` starts every lengthened-horizon solve from the previous plan
+  shifted, its grown stages at rest (``Options.recall_tol=None``), ``new`` from the last
+  long plan where the robot is back at its state (the default, 1e-3).
 
-The first twelve change code (a context manager around ``base``'s tracing), the last five
+The first twelve change code (a context manager around ``base``'s tracing), the last six
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -473,6 +476,7 @@ STATIC_VARIANTS = {
     "grown": lambda st: st._replace(solver=st.solver._replace(mu0_grown=None)),
     "barrier": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="off", kappa_eps=10.0)),
     "box_every": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="first")),
+    "recall": lambda st: st._replace(solver=st.solver._replace(recall_tol=None)),
 }
 
 

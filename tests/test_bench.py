@@ -235,6 +235,10 @@ def test_accelerator_script_runs_the_jax_bench_without_casadi(tmp_path):
     assert bench["ipopt_episodes_per_s"] is None and bench["ratio_vs_ipopt"] is None
     assert set(bench["episodes_per_s"]) == {"4"} and bench["episodes_per_s"]["4"] > 0
     assert bench["lockstep_episodes_per_s"] == {}
+    # the per-class figures split the pool's busy lanes (one class here: no classes at batch 4)
+    ran = bench["interior_point_iterations"]["4"]
+    assert sum(ran["pool_class_lane_passes"]) == round(ran["pool_lane_passes_per_episode"] * 4)
+    assert len(ran["pool_class_blocked_passes"]) == len(ran["pool_class_lane_passes"]) == 1
     lines = [json.loads(s) for s in (out / "batches.jsonl").read_text().splitlines()]
     assert [r["batch"] for r in lines] == [4] and lines[0]["episodes_per_s"] == bench["episodes_per_s"]["4"]
     assert "no accelerator" not in (out / "versions.txt").read_text()

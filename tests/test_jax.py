@@ -203,6 +203,22 @@ def test_pool_abs_prefix_sum_rollout_equals_the_solvers(robot):
         assert float(jnp.max(jnp.abs(got - want))) <= 1e-12 * (1.0 + float(jnp.max(jnp.abs(want))))
 
 
+@functools.cache
+def _longest_episode(recall: bool, steps: int = 90):
+    """The bench population's longest episode (0.31431728 m / 18: it stalls at the box,
+    Algorithm 1 lengthening its horizon every other step) through the JAX closed loop one
+    step at a time (experiments.grown_solve.closed_loop), with Options.recall_tol at its
+    default or off: (loop, static, steps)."""
+    from experiments import grown_solve
+    from vhmpc_jax import bench
+
+    robot_b, train, stc = bench.training_setup([] if recall else ["recall_tol=none"])
+    longest = np.array([[0.31431728, 18]])
+    params = jax.tree.map(lambda a: a[0], bench.population_params(robot_b, train, longest))
+    loop, out = grown_solve.closed_loop(robot_b, stc, params, steps=steps)
+    return loop, stc, out
+
+
 def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
     # experiments.grown_solve prints a lengthened-horizon solve iteration by iteration with
     # the solver's own functions; what it prints is the solve only if the replay runs the
@@ -210,12 +226,8 @@ def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
     # the replayed count of its first long lengthened-horizon solve and of a kept-horizon
     # solve equals the closed loop's, and the replay ends converged.
     from experiments import grown_solve
-    from vhmpc_jax import bench
 
-    robot_b, train, stc = bench.training_setup([])
-    longest = np.array([[0.31431728, 18]])
-    params = jax.tree.map(lambda a: a[0], bench.population_params(robot_b, train, longest))
-    loop, steps = grown_solve.closed_loop(robot_b, stc, params, steps=70)
+    loop, stc, steps = _longest_episode(True)
     its = [int(sol.iterations) for _, _, sol, _ in steps]
     long_ = [i for i, (_, _, _, g) in enumerate(steps) if g and its[i] >= 20]
     kept = [i for i, (_, _, _, g) in enumerate(steps) if not g and i > 0]
@@ -225,6 +237,92 @@ def test_grown_solve_replays_the_closed_loops_solves_iteration_by_iteration():
         lines, count = grown_solve.replay(loop, stc, c, q)
         assert count == its[i] == len(lines)
         assert lines[-1].endswith("converged")
+
+
+def test_a_stalled_robot_recalls_its_long_plan_with_the_same_closed_loop_and_fewer_iterations():
+    # Options.recall_tol: where Algorithm 1 lengthens the horizon at the state the last
+    # long plan was solved from (the stalled robot of the longest episode, whose horizon
+    # goes 2 -> 18 every other step), the solve starts from that plan. The closed loop must
+    # be the one without the recall (the same horizons, the states within 1e-6 m: the
+    # solves end at the solver's tolerance from other starts), the recalled solves must
+    # take at most half the iterations those steps take without it, and the carry's long
+    # plan must be the last solve's with a horizon above n_min.
+    _, stc, on = _longest_episode(True)
+    _, _, off = _longest_episode(False)
+    assert len(on) == len(off)
+    assert [int(q.n) for _, q, _, _ in on] == [int(q.n) for _, q, _, _ in off]
+    x_on = np.array([np.asarray(c.x) for c, *_ in on])
+    x_off = np.array([np.asarray(c.x) for c, *_ in off])
+    assert np.max(np.abs(x_on - x_off)) <= 1e-6
+    recalled = [i for i, (_, q, _, _) in enumerate(on) if bool(q.recalled)]
+    assert len(recalled) >= 5 and not any(bool(q.recalled) for _, q, _, _ in off)
+    its_on = sum(int(on[i][2].iterations) for i in recalled)
+    its_off = sum(int(off[i][2].iterations) for i in recalled)
+    assert its_on <= 0.5 * its_off
+    for i in range(1, len(on)):
+        c, q = on[i - 1][0], on[i - 1][1]
+        nxt = on[i][0]
+        long_ = int(q.n) > stc.n_min
+        assert int(nxt.n_long) == (int(q.n) if long_ else int(c.n_long))
+        assert np.array_equal(np.asarray(nxt.x_long), np.asarray(c.x if long_ else c.x_long))
+        if long_:
+            assert np.array_equal(np.asarray(nxt.U_long), np.asarray(on[i - 1][2].U))
+
+
+def test_a_step_recalls_the_long_plan_exactly_where_its_conditions_hold():
+    # Loop.prepare with Options.recall_tol on drawn carries: the warm start is the carry's
+    # long plan (its stages beyond the horizon zero) exactly where the horizon lengthens,
+    # the long plan covers it and the state is within recall_tol of the long plan's, and
+    # there the solve counts as a warm one (Loop.grown False: no mu0_grown); everywhere
+    # else the step is the one without the recall, to the bit.
+    from vhmpc_jax import bench
+
+    robot_b, train, stc = bench.training_setup([])
+    off_st = stc._replace(solver=stc.solver._replace(recall_tol=None))
+    tol = stc.solver.recall_tol
+    rng = np.random.default_rng(7)
+    pop = np.column_stack([rng.uniform(0.2, 3.0, 60), rng.integers(3, 21, 60)])
+    params = bench.population_params(robot_b, train, pop)
+
+    def both(p, c):
+        on, off = batched.Loop(robot_b, stc, p), batched.Loop(robot_b, off_st, p)
+        q_on, q_off = on.prepare(c), off.prepare(c)
+        return q_on, q_off, on.grown(c, q_on), off.grown(c, q_off)
+
+    run = jax.jit(jax.vmap(both))
+    N, C = stc.n_max, params.codes.shape[1]
+    c0 = jax.vmap(lambda p: batched.Loop(robot_b, stc, p).init())(params)
+    x = np.column_stack([rng.uniform(0, 8, 60), rng.uniform(0, 8, 60), rng.uniform(-3, 3, 60)])
+    apart = rng.choice([0.0, 0.3 * tol, 3 * tol, 0.1], size=(60, 1)) * rng.uniform(-1, 1, (60, 3))
+    c = c0._replace(
+        x=jnp.asarray(x),
+        prev_dist=jnp.full_like(c0.prev_dist, jnp.inf),  # approaching every obstacle
+        U=jnp.asarray(rng.uniform(-0.5, 0.5, (60, N, 2))),
+        lam=jnp.asarray(rng.uniform(0, 1, (60, N, C))),
+        n_prev=jnp.asarray(rng.integers(2, 21, 60), jnp.int32),
+        has_prev=jnp.asarray(rng.random(60) < 0.8),
+        U_long=jnp.asarray(rng.uniform(-0.5, 0.5, (60, N, 2))),
+        lam_long=jnp.asarray(rng.uniform(0, 1, (60, N, C))),
+        lam_box_long=jnp.asarray(rng.uniform(0, 1, (60, N, 4))),
+        x_long=jnp.asarray(x + apart),
+        n_long=jnp.asarray(rng.integers(0, 21, 60), jnp.int32),
+    )
+    q_on, q_off, grown_on, grown_off = run(params, c)
+    n = np.asarray(q_off.n)
+    assert np.array_equal(np.asarray(q_on.n), n)
+    near = np.max(np.abs(np.asarray(c.x) - np.asarray(c.x_long)), axis=1) <= tol
+    want = np.asarray(c.has_prev) & (n > np.asarray(c.n_prev)) & (np.asarray(c.n_long) >= n) & near
+    got = np.asarray(q_on.recalled)
+    assert np.array_equal(got, want) and 0 < want.sum() < 60
+    assert np.array_equal(np.asarray(grown_on), np.asarray(grown_off) & ~want)
+    inside = np.arange(N)[None, :, None] < n[:, None, None]
+    for field, long_ in (("Ug", "U_long"), ("lam_g", "lam_long")):
+        a, b = np.asarray(getattr(q_on, field)), np.asarray(getattr(q_off, field))
+        assert np.array_equal(a[want], np.where(inside, np.asarray(getattr(c, long_)), 0.0)[want])
+        assert np.array_equal(a[~want], b[~want])
+    for field in q_off._fields:
+        if field not in ("Ug", "lam_g", "lam_box_g", "recalled"):
+            assert np.array_equal(np.asarray(getattr(q_on, field)), np.asarray(getattr(q_off, field)))
 
 
 @functools.cache
@@ -887,6 +985,13 @@ def test_pool_with_horizon_classes_gives_the_batched_loops_episodes(runner, trai
     # each configuration's iterations ran at least once, and copies on one device shared them
     its = [int(np.asarray(got.iterations[j]).sum()) for j in range(len(order))]
     assert sum(its[:3]) <= ran["lane_passes"] < sum(its), (ran["lane_passes"], its)
+    # the per-class counts split the busy lanes; every class ran; a class is blocked in at
+    # most every pass
+    per = np.asarray(ran["class_lane_passes_per_device"])
+    assert per.shape == (len(jax.devices()), 3) and per.sum() == ran["lane_passes"]
+    assert np.all(per.sum(axis=0) > 0)
+    blocked = np.asarray(ran["class_blocked_per_device"])
+    assert np.all(blocked <= np.asarray(ran["passes_per_device"])[:, None])
 
 
 def _run_processes(kind: str, out, count: int = 2) -> list[dict]:

@@ -371,6 +371,11 @@ def _bench(args, overrides: dict) -> int:
             "longest_episode_iterations": int(per_episode.max()),
             "pool_busy_share_at_widest": ran["lane_passes"]
             / max(sum(ran["passes_per_device"]) * (lanes_used[b][0] // n_dev), 1),
+            # per horizon class (one without classes), summed over the devices: its busy
+            # lanes over the passes, and the passes that began with all its lanes busy and
+            # a step of it waiting (the class whose lanes bound the run)
+            "pool_class_lane_passes": np.sum(ran["class_lane_passes_per_device"], axis=0).tolist(),
+            "pool_class_blocked_passes": np.sum(ran["class_blocked_per_device"], axis=0).tolist(),
             "share_runs_per_device": None
             if args.no_share
             else (args.share_runs or pool.share_runs(b, n_dev)),
