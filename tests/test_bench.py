@@ -177,6 +177,24 @@ def test_bad_arguments_are_refused_by_name_before_anything_runs(tmp_path, capsys
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(
+    "layout",
+    ["128", "128:2", "128:2,1:2,11,20", "x:2,1", "128:2,-1", "0:2,1"],
+)
+def test_a_bad_pool_layout_is_refused_by_name_before_anything_runs(tmp_path, capsys, layout):
+    # experiments.pool_layouts: a layout without one positive share per class, or a bad
+    # width, is a usage error naming it, before any pool compiles; nothing is written
+    from experiments import pool_layouts
+
+    with pytest.raises(SystemExit) as e:
+        pool_layouts.main(["--out", str(tmp_path / "out"), "--layouts", f"128:2,1;{layout}"])
+    assert e.value.code == 2
+    assert f"--layouts item {layout!r}" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert pool_layouts.parse_layout("160:3,1,1:2,11,20", 20) == (160, (3.0, 1.0, 1.0), (2, 11, 20))
+    assert pool_layouts.parse_layout("128:2,1", 20) == (128, (2.0, 1.0), (2, 20))
+
+
 def _without_casadi(tmp_path):
     """An environment whose Python cannot import CasADi (as the GPU machine's image): a
     package of that name ahead of site-packages that refuses to load."""
