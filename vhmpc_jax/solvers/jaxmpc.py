@@ -593,12 +593,13 @@ class Options(NamedTuple):
     # 40 iterations; from 0.3 about 32, and the closed loops keep closer to IPOPT's
     # (docs/speed.md, "The lengthened-horizon solves"; 1.0 parted the real-world loop).
     mu0_grown: float | None = 0.3
-    # The closed loops (vhmpc_jax.loop) start a lengthened-horizon solve at a state within
-    # recall_tol (max-norm over x, y, θ; m and rad) of where the last plan of at least that
-    # horizon was solved from that plan itself, unshifted, as a warm start (μ as warm),
-    # instead of from the previous plan shifted with its grown stages at rest: a robot that
-    # stalls with Algorithm 1 lengthening its horizon every other step (the episodes that
-    # time out) meets the same problem again. None: never (docs/jax.md, "The solver").
+    # The closed loops (vhmpc_jax.loop) start a lengthened-horizon solve from the plan of
+    # the last solve whose horizon was above n_min, unshifted, as a warm start (μ as warm),
+    # where the state is within recall_tol of that solve's (max-norm over x, y, θ; m and
+    # rad) and its horizon at least the new one; otherwise from the previous plan shifted
+    # with its grown stages at rest, as the reference. A robot that stalls with Algorithm 1
+    # lengthening its horizon every other step (the episodes that time out) meets the same
+    # problem again. None: never (docs/jax.md, "The solver").
     recall_tol: float | None = 1e-3
     mu_factor: float = 0.5
     mu_min: float = 1e-9
