@@ -362,19 +362,22 @@ def timed_run(runner, params, batch: int, name: str) -> dict:
         "without_goal": int((~np.asarray(trace.reached_goal)).sum()),
         "lane_passes": ran["lane_passes"],
         "passes_per_device": ran["passes_per_device"],
+        "class_lane_passes_per_device": ran["class_lane_passes_per_device"],
+        "class_blocked_per_device": ran["class_blocked_per_device"],
     }
     print(
         f"{name}: {wall:.2f} s, {run['episodes_per_s']:.2f} episodes/s; iterations per episode "
         f"{run['iterations_per_episode']:.2f}, {run['without_goal']} without the goal, lane passes "
-        f"{run['lane_passes']}, passes per device {run['passes_per_device']}",
+        f"{run['lane_passes']}, passes per device {run['passes_per_device']}; per class busy lanes "
+        f"{run['class_lane_passes_per_device']}, blocked passes {run['class_blocked_per_device']}",
         flush=True,
     )
     return run
 
 
-def same_trace(a, b) -> dict:
+def same_trace(a, b, label: str = "base and new") -> dict:
     """Field by field, whether two Traces are equal to the bit (NaN equal to NaN), and the
-    largest absolute difference of the fields that are not (printed)."""
+    largest absolute difference of the fields that are not (printed after ``label``)."""
     out = {"same_fields": [], "max_abs_diff": {}}
     for name in a._fields:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
@@ -383,7 +386,7 @@ def same_trace(a, b) -> dict:
         else:
             out["max_abs_diff"][name] = float(np.nanmax(np.abs(x.astype(float) - y.astype(float))))
     print(
-        f"base and new Traces: {len(out['same_fields'])} of {len(a._fields)} fields equal to the bit"
+        f"{label} Traces: {len(out['same_fields'])} of {len(a._fields)} fields equal to the bit"
         + (f"; differences {out['max_abs_diff']}" if out["max_abs_diff"] else ""),
         flush=True,
     )

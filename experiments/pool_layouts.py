@@ -9,10 +9,12 @@ between the horizon classes N1, N2, ... (default 2 and the robot's largest horiz
 the shares S1, S2, ... (:func:`vhmpc_jax.loop.pool.make_pool_runner`). The bench's
 population at ``--batch`` (drawn as ``python -m vhmpc_jax.bench`` draws it) runs through
 each layout's pool, compiled first, then in ``--rounds`` rounds (the order reversed every
-other round, since the machine's speed drifts): each run's episodes/s, passes per device,
-and per class its busy lanes and blocked passes (``PoolStats``) are printed, and written
-to ``pool_layouts.json`` under ``--out`` with whether each layout's Traces equal the
-first's to the bit (the classes change the rounding; the width alone does not). A
+other round, since the machine's speed drifts): each run's wall time, episodes/s and
+work, per class its busy lanes and blocked passes (``PoolStats``;
+:func:`experiments.pool_ab.timed_run`) are printed, and written to ``pool_layouts.json``
+under ``--out`` with whether each layout's Traces equal the first's to the bit
+(:func:`experiments.pool_ab.same_trace`; the classes change the rounding, the width alone
+does not). A
 diagnostic, not a test.
 """
 
@@ -23,8 +25,8 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
+from experiments.pool_ab import same_trace, timed_run
 from vhmpc_jax import bench
 from vhmpc_jax.io.machine import describe
 from vhmpc_jax.io.results import write_json
@@ -82,32 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     runs: list[dict] = []
     for r in range(args.rounds):
         for name in names if r % 2 == 0 else names[::-1]:
-            t0 = time.perf_counter()
-            _, ran = runners[name](params, args.batch, stats=True)
-            wall = time.perf_counter() - t0
-            row = {"layout": name, "round": r, "episodes_per_s": args.batch / wall, **ran}
-            runs.append(row)
-            print(
-                f"{name}: {row['episodes_per_s']:.1f} episodes/s; passes per device "
-                f"{ran['passes_per_device']}; per class busy lanes {ran['class_lane_passes_per_device']}, "
-                "blocked passes "
-                f"{ran['class_blocked_per_device']}",
-                flush=True,
-            )
+            runs.append({"layout": name, "round": r, **timed_run(runners[name], params, args.batch, name)})
     ref = first[names[0]]
-    same = {
-        n: all(
-            np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-            for a, b in zip(ref, first[n], strict=True)
-        )
-        for n in names[1:]
-    }
+    same = {n: not same_trace(ref, first[n], f"{names[0]}; {n}:")["max_abs_diff"] for n in names[1:]}
     for n in names:
         rates = [f"{x['episodes_per_s']:.1f}" for x in runs if x["layout"] == n]
-        print(
-            f"{n}: {', '.join(rates)} episodes/s"
-            + (f"; Traces equal to the first's: {same[n]}" if n in same else "")
-        )
+        print(f"{n}: {', '.join(rates)} episodes/s")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(

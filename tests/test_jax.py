@@ -1234,6 +1234,26 @@ def test_leaders_are_each_keys_first_index(keys):
     assert got.tolist() == want
 
 
+_BLOCKED = jax.jit(lambda p, w, b: pool._blocked(p, w, b, ((0, 3), (3, 5), (5, 8))))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    pending=st.lists(st.booleans(), min_size=12, max_size=12),
+    wait_cls=st.lists(st.integers(0, 2), min_size=12, max_size=12),
+    busy=st.lists(st.booleans(), min_size=8, max_size=8),
+)
+def test_a_class_is_blocked_where_a_group_of_it_waits_with_all_its_lanes_busy(pending, wait_cls, busy):
+    # pool._blocked (the pool's per-class blocked passes, and a narrow pool giving way):
+    # for each class's lanes, whether one of its groups waits while every lane is busy
+    got = np.asarray(_BLOCKED(jnp.asarray(pending), jnp.asarray(wait_cls, jnp.int32), jnp.asarray(busy)))
+    want = [
+        any(p and w == k for p, w in zip(pending, wait_cls, strict=True)) and all(busy[a:b])
+        for k, (a, b) in enumerate(((0, 3), (3, 5), (5, 8)))
+    ]
+    assert got.tolist() == want
+
+
 def test_sharing_deal_has_four_runs_per_device_then_runs_of_about_64_episodes():
     # pool.share_runs: at least SHARE_RUNS rounds; a device with more than 4 × 64 episodes
     # gets one run per 64 (rounded down), so its runs are 64 to 128 episodes long

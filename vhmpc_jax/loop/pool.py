@@ -509,19 +509,12 @@ def run_pool(
 
     def body(state, i=0):
         lane, lane_p, pending, tree, bufs, finals, stats, wait_cls = state
-        # (a diagnostic: which class's lanes hold the others' steps up)
-        blocked = jnp.stack(
-            [
-                jnp.any(pending & (wait_cls == k)) & jnp.all(lane.busy[a:b])
-                for k, (a, b) in enumerate(regions[i])
-            ]
-        )
+        busy = jnp.stack([jnp.sum(lane.busy[a:b], dtype=jnp.int32) for a, b in regions[i]])
         stats = PoolStats(
             stats.passes + 1,
-            stats.lane_passes + jnp.sum(lane.busy, dtype=jnp.int32),
-            stats.class_lane_passes
-            + jnp.stack([jnp.sum(lane.busy[a:b], dtype=jnp.int32) for a, b in regions[i]])[None],
-            stats.class_blocked + blocked.astype(jnp.int32)[None],
+            stats.lane_passes + jnp.sum(busy, dtype=jnp.int32),
+            stats.class_lane_passes + busy[None],
+            stats.class_blocked + _blocked(pending, wait_cls, lane.busy, regions[i]).astype(jnp.int32)[None],
         )
         lane, rec, row, over, final = passes(lane_p, lane, i)
         ep_rec = jnp.where(row >= 0, lane.ep, E)  # E: out of bounds, dropped
@@ -559,11 +552,7 @@ def run_pool(
 
     def overflow(s, i):
         # (after a pass, waiting groups of a class with all its lanes busy: a narrow pool gives way)
-        return jnp.any(
-            jnp.stack(
-                [jnp.any(s[2] & (s[7] == k)) & jnp.all(s[0].busy[a:b]) for k, (a, b) in enumerate(regions[i])]
-            )
-        )
+        return jnp.any(_blocked(s[2], s[7], s[0].busy, regions[i]))
 
     def level(i, state):
         """Passes at width ``ws[i]`` and, where at most ``ws[i + 1]`` lanes are busy and
@@ -608,6 +597,14 @@ def run_pool(
     if share:
         bufs, finals = _rebuild(st, tree, bufs, finals)
     return trace_of(bufs, finals), stats
+
+
+def _blocked(pending, wait_cls, busy, regions) -> jax.Array:
+    """(K,) bool: for each class's lanes ``regions[k]`` = (a, b), whether a group of that
+    class waits (``pending`` and ``wait_cls`` (E,)) with all of them busy (``busy`` (L,))."""
+    return jnp.stack(
+        [jnp.any(pending & (wait_cls == k)) & jnp.all(busy[a:b]) for k, (a, b) in enumerate(regions)]
+    )
 
 
 def check_classes(classes: tuple[int, ...] | None, st: Static) -> tuple[int, ...]:
