@@ -13,8 +13,10 @@ lengthened from 2 to 18 every other step).
 
 1. The episode through the JAX closed loop (:class:`vhmpc_jax.loop.batched.Loop`, one
    jitted control step at a time, with the bench's solver options and ``--solver-option``):
-   its steps, iterations, and the mean iterations of its lengthened-horizon solves and of
-   the others.
+   its steps, iterations, and the mean iterations of its lengthened-horizon solves (and
+   how many of them started from the last long plan, ``Options.recall_tol``) and of the
+   others; and how far the state moves over two steps in its last 100 (a stalled robot's
+   lengthened solves meet the problem of two steps back).
 2. The ``--solve``-th of its lengthened-horizon solves that take at least
    ``--min-iterations``, replayed with the solver's own functions (``jaxmpc._start``,
    ``_linearized``, the Newton step, ``_stepped``), one line per iteration: the barrier
@@ -138,11 +140,17 @@ def main(argv: list[str] | None = None) -> int:
     params = jax.tree.map(lambda a: a[0], bench.population_params(robot, train, individual))
     loop, steps = closed_loop(robot, st, params)
     its = np.array([int(sol.iterations) for _, _, sol, _ in steps])
-    grown = np.array([g for *_, g in steps])
+    grown = np.array([g for *_, g in steps])  # lengthened and started from rest (Loop.grown)
+    recalled = np.array([bool(q.recalled) for _, q, _, _ in steps])  # lengthened, from the last long plan
+    lengthened = grown | recalled
+    xs = np.array([np.asarray(c.x) for c, *_ in steps])
+    stall = np.abs(xs[2:] - xs[:-2]).max(axis=1)[-100:]  # the last 100 steps' moves over two steps
     print(
-        f"JAX closed loop: {len(steps)} steps, {its.sum()} iterations; {grown.sum()} lengthened-horizon "
-        f"solves, {its[grown].mean() if grown.any() else float('nan'):.2f} iterations each; the others "
-        f"{its[~grown].mean():.2f}",
+        f"JAX closed loop: {len(steps)} steps, {its.sum()} iterations; {lengthened.sum()} lengthened-horizon "
+        f"solves ({recalled.sum()} from the last long plan, Options.recall_tol), "
+        f"{its[lengthened].mean() if lengthened.any() else float('nan'):.2f} iterations each; the others "
+        f"{its[~lengthened].mean():.2f}; over its last 100 steps the state moves at most {stall.max():.2g} "
+        f"(median {np.median(stall):.2g}) over two steps",
         flush=True,
     )
     long_ = [i for i in range(len(steps)) if grown[i] and its[i] >= args.min_iterations and i > 0]
