@@ -472,6 +472,7 @@ VARIANTS = {
     "rk4_form": classic_rk4,
     "unit_speed": three_directions,
     "prefix_rollout": prefix_sums,
+    "ends": lambda: pool_constant("ENDS_SHARE", 1),
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

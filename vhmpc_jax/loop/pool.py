@@ -73,6 +73,10 @@ CPU_EPISODES_PER_LANE = 8
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
 # 64) before 2026-12-21 (docs/speed.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
+# The ends of control steps run in ENDS_SHARE of a pass's lanes, at least ENDS_FLOOR, in
+# rounds of that many where more end (_pass)
+ENDS_SHARE = 4
+ENDS_FLOOR = 8
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.0 since
 # 2026-12-24 (on the family-26 EPYC, at 2,000 episodes 64 lanes per device ran 1.15-1.18x
 # as fast as 96 on three populations, at 10,000 about 0.97x; 1.5 before, the best of the
@@ -210,14 +214,14 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     return jax.vmap(finish)(p, lane, lin, tr, *trial)
 
 
-def in_rounds(fn, args, fill, need):
+def in_rounds(fn, args, fill, need, width=None):
     """``fn(*args)`` (``fn`` vmapped over the leading lane axis of ``args`` and of its
     outputs) where ``need``, ``fill`` elsewhere. The lanes in need are gathered into
-    :func:`correction_width` lanes at a time, in as many rounds as it takes (none where no
-    lane needs it); where that width is every lane, ``fn`` runs in all of them, in the
-    passes where one needs it."""
+    ``width`` lanes at a time (default :func:`correction_width`), in as many rounds as it
+    takes (none where no lane needs it); where that width is every lane, ``fn`` runs in all
+    of them, in the passes where one needs it."""
     L = need.shape[0]
-    W = correction_width(L)
+    W = correction_width(L) if width is None else width
     if W >= L:
 
         def everywhere():
@@ -340,7 +344,19 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=
         return lane, rec, jnp.full(L, -1, jnp.int32), jnp.zeros(L, bool), final
 
     some = lane.busy & (~lane.q.solve_now | solved)
-    return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
+    L = lane.busy.shape[0]
+    W = ends_width(L)
+    if W >= L:
+        return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
+    # the ending lanes gathered into W lanes at a time (the ends cost about the same per
+    # lane whether it ends or not, and about one lane in five ends its step in a pass)
+    return in_rounds(ends, (p, lane, solved), none(lane), some, W)
+
+
+def ends_width(lanes: int) -> int:
+    """How many of ``lanes`` lanes the ends of control steps run in at once (:func:`_pass`):
+    a share ENDS_SHARE of them, at least ENDS_FLOOR (all of a narrower pool)."""
+    return min(lanes, max(ENDS_FLOOR, lanes // ENDS_SHARE))
 
 
 def widths(
