@@ -473,6 +473,7 @@ VARIANTS = {
     "unit_speed": three_directions,
     "prefix_rollout": prefix_sums,
     "ends": lambda: pool_constant("ENDS_SHARE", 1),
+    "loads": lambda: pool_constant("load_width", lambda lanes: lanes),
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

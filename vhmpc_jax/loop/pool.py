@@ -353,6 +353,12 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=
     return in_rounds(ends, (p, lane, solved), none(lane), some, W)
 
 
+def load_width(lanes: int) -> int:
+    """How many of ``lanes`` lanes start the episodes or groups they load at once
+    (:func:`run_pool`'s ``load``): as many as :func:`ends_width`."""
+    return ends_width(lanes)
+
+
 def ends_width(lanes: int) -> int:
     """How many of ``lanes`` lanes the ends of control steps run in at once (:func:`_pass`):
     a share ENDS_SHARE of them, at least ENDS_FLOOR (all of a narrower pool)."""
@@ -489,18 +495,14 @@ def run_pool(
         load = need & (cand < E)
         cand = jnp.minimum(cand, E - 1)
 
-        def loaded(lane, lane_p):
+        def fresh(cand):
             new_p = take(cand)
-            fresh = start(new_p, cand, None if tree is None else jax.tree.map(lambda a: a[cand], tree.carry))
-            lane = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), fresh, lane)
-            lane_p = jax.tree.map(lambda a, b: jnp.where(_b(load, a), a, b), new_p, lane_p)
-            return lane, lane_p
+            return start(new_p, cand, None if tree is None else jax.tree.map(lambda a: a[cand], tree.carry)), new_p
 
-        # a real branch (the pool is not under vmap): most passes load nothing, and
-        # starting an episode (its first step: Algorithm 1, the warm start, the first
-        # iterate) in every lane cost 0.11 ms beside a 1.45 ms pass of 16 lanes (one core,
-        # a throwaway timing)
-        lane, lane_p = jax.lax.cond(jnp.any(load), loaded, lambda a, b: (a, b), lane, lane_p)
+        # starting an episode or group (its step: Algorithm 1, the warm start, the first
+        # iterate) only in the lanes that load one, gathered as the ends of steps are
+        # (in_rounds: no round where none loads)
+        lane, lane_p = in_rounds(fresh, (cand,), (lane, lane_p), load, load_width(load.shape[0]))
         return lane, lane_p, pending.at[jnp.where(load, cand, E)].set(False, mode="drop")
 
     # the first L waiting episodes into idle lanes (their contents are replaced)
