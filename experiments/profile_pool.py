@@ -136,10 +136,57 @@ def trig_kernels(hlo: str) -> set[str]:
     return out
 
 
+def in_program(fn, feed):
+    """A jitted ``(args, trips) -> args``: ``fn(*args)`` called ``trips`` times in a while
+    loop inside one program, each call's arguments ``feed(args, out)`` from the last call's
+    (so that XLA cannot hoist the call out of the loop). Timing calls this way leaves out
+    what dispatching each call from Python costs (about 0.1 ms for a pass's some hundred
+    arrays, more than most of its parts: docs/speed.md, "Timing inside the program"),
+    which the pool, one program, never pays."""
+
+    def run(args, trips):
+        def body(c):
+            i, a = c
+            return i + 1, feed(a, fn(*a))
+
+        return jax.lax.while_loop(lambda c: c[0] < trips, body, (jnp.int32(0), args))[1]
+
+    return jax.jit(run)
+
+
+def seconds_per_call(looped, args, calls: int) -> float:
+    """Seconds per call of ``looped`` (:func:`in_program`): the time of ``calls`` + 1 calls
+    less that of one, over ``calls`` (the program's own start and its transfers cancel)."""
+    times = []
+    for trips in (1, calls + 1):
+        t0 = time.perf_counter()
+        jax.block_until_ready(looped(args, jnp.int32(trips)))
+        times.append(time.perf_counter() - t0)
+    return (times[1] - times[0]) / calls
+
+
+def nudged(x, out):
+    """``x`` plus 1e-300 times the first element of each floating array of ``out``: a
+    dependence of the next call's arguments on this call's result that changes nothing."""
+    firsts = [jnp.ravel(a)[0] for a in jax.tree.leaves(out) if jnp.issubdtype(a.dtype, jnp.floating)]
+    return x + 1e-300 * sum(firsts)
+
+
 def per_pass(fn, p, lanes0, passes: int):
     """(Seconds per call of ``fn(p, lanes) -> (lanes, ...)``, ``passes`` calls in a row from
-    ``lanes0``, the best of three runs (after one call that compiles); the lanes after the
-    last run)."""
+    ``lanes0`` inside one program (:func:`in_program`), the best of three runs (after one
+    that compiles); the lanes after ``passes`` calls)."""
+    looped = in_program(fn, lambda a, out: (a[0], out[0]))
+    args = (p, lanes0)
+    jax.block_until_ready(looped(args, jnp.int32(1)))
+    best = min(seconds_per_call(looped, args, passes) for _ in range(3))
+    return best, looped(args, jnp.int32(passes))[1]
+
+
+def per_pass_dispatched(fn, p, lanes0, passes: int) -> float:
+    """Seconds per call of ``fn(p, lanes) -> (lanes, ...)`` called from Python ``passes``
+    times in a row, the best of three runs: how this module timed a pass before
+    2026-12-24's fifth session (``--dispatched`` prints it beside :func:`per_pass`)."""
     jax.block_until_ready(fn(p, lanes0))
     best = float("inf")
     for _ in range(3):
@@ -149,7 +196,7 @@ def per_pass(fn, p, lanes0, passes: int):
             lanes = fn(p, lanes)[0]
         jax.block_until_ready(lanes)
         best = min(best, (time.perf_counter() - t0) / passes)
-    return best, lanes
+    return best
 
 
 @contextlib.contextmanager
@@ -177,20 +224,18 @@ def compare_trig(passes, libm_passes, p, lanes0, n: int, rounds: int = 3):
     return times
 
 
-def in_turn(fn, args_of, widths: list[int], calls: int = 300, rounds: int = 3) -> dict:
-    """{width: [µs per call, one per round]} of ``fn(*args_of(width))``, the widths in
-    turn, ``rounds`` times, after one call each that compiles."""
+def in_turn(fn, args_of, widths: list[int], feed, calls: int = 300, rounds: int = 3) -> dict:
+    """{width: [µs per call, one per round]} of ``fn(*args_of(width))`` called inside one
+    program (:func:`in_program` with ``feed``), the widths in turn, ``rounds`` times, after
+    one run each that compiles."""
+    looped = in_program(fn, feed)
     args = {w: args_of(w) for w in widths}
     for w in widths:
-        jax.block_until_ready(fn(*args[w]))
+        jax.block_until_ready(looped(args[w], jnp.int32(1)))
     out = {w: [] for w in widths}
     for _ in range(rounds):
         for w in widths:
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                got = fn(*args[w])
-            jax.block_until_ready(got)
-            out[w].append((time.perf_counter() - t0) / calls * 1e6)
+            out[w].append(seconds_per_call(looped, args[w], calls) * 1e6)
     return out
 
 
@@ -201,7 +246,12 @@ def correction_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
     every = jax.jit(jax.vmap(lambda *a: jaxmpc.corrected_gains(st.solver, *a)))
-    return in_turn(every, lambda w: jax.tree.map(lambda a: a[:w], system), widths)
+    return in_turn(
+        every,
+        lambda w: jax.tree.map(lambda a: a[:w], system),
+        widths,
+        lambda a, out: (*a[:2], nudged(a[2], out), *a[3:]),
+    )
 
 
 def model_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
@@ -213,7 +263,12 @@ def model_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
         return jaxmpc._linearized(pool._problem(batched.Loop(robot, st, p), ln.c, ln.q), ln.it)
 
     first = jax.jit(jax.vmap(first_part))
-    return in_turn(first, lambda w: jax.tree.map(lambda a: a[:w], (p, lanes0)), widths)
+    return in_turn(
+        first,
+        lambda w: jax.tree.map(lambda a: a[:w], (p, lanes0)),
+        widths,
+        lambda a, out: (a[0], a[1]._replace(it=a[1].it._replace(u=nudged(a[1].it.u, out)))),
+    )
 
 
 def ends_alone(robot, st):
@@ -229,6 +284,7 @@ def ends_rounds(robot, st, p, lanes0, widths: list[int]) -> dict:
         ends_alone(robot, st),
         lambda w: (*jax.tree.map(lambda a: a[:w], (p, lanes0)), jnp.ones(w, bool)),
         widths,
+        lambda a, out: (a[0], out[0], a[2]),  # every lane's next step ends in turn
     )
 
 
@@ -386,6 +442,17 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also time the pass with jnp.sin/jnp.cos (the C library's) in turn with this one",
     )
+    ap.add_argument(
+        "--dispatched",
+        action="store_true",
+        help="also time the pass called from Python pass by pass (how passes were timed before "
+        "2026-12-24's fifth session)",
+    )
+    ap.add_argument(
+        "--classed",
+        action="store_true",
+        help="also time the pass in the evaluator's two horizon classes split by pool.CLASS_SHARES",
+    )
     bench.add_solver_option(ap)
     ap.add_argument(
         "--float32",
@@ -410,6 +477,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{int(jnp.sum(lanes.c.steps - lanes0.c.steps))})",
             flush=True,
         )
+        if args.dispatched:
+            each = per_pass_dispatched(passes, p, lanes0, args.passes)
+            print(f"  called from Python pass by pass: {each * 1e3:.3f} ms per pass", flush=True)
+        if args.classed:
+            lengths = (robot.horizon_min, st.n_max)
+            regions = pool._regions(pool.class_widths(L, 2, pool.CLASS_SHARES))
+            classed = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane, regions, lengths))
+            each = per_pass(classed, p, lanes0, args.passes)[0]
+            widths = ", ".join(f"{b - a} of horizon {n}" for (a, b), n in zip(regions, lengths, strict=True))
+            print(f"  in horizon classes ({widths} lanes): {each * 1e3:.3f} ms per pass", flush=True)
         if args.compare_trig:
             libm = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane))
             poly, base = compare_trig(passes, libm, p, lanes0, args.passes)
