@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.classed:
             lengths = (robot.horizon_min, st.n_max)
             regions = pool._regions(pool.class_widths(L, 2, pool.CLASS_SHARES))
-            classed = jax.jit(lambda p, lane: pool._pass(robot, st, p, lane, regions, lengths))
+            classed = jax.jit(lambda p, lane, r=regions, n=lengths: pool._pass(robot, st, p, lane, r, n))
             each = per_pass(classed, p, lanes0, args.passes)[0]
             widths = ", ".join(f"{b - a} of horizon {n}" for (a, b), n in zip(regions, lengths, strict=True))
             print(f"  in horizon classes ({widths} lanes): {each * 1e3:.3f} ms per pass", flush=True)

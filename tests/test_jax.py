@@ -1091,6 +1091,63 @@ def test_gathered_inertia_correction_and_trial_points_give_every_lane_its_own_it
     assert seen == {(part, kind) for part in (0, 1) for kind in (0, 1, 2)}, seen
 
 
+def test_gathered_ends_of_steps_give_every_lane_the_end_it_has_in_every_lane(robot, train, monkeypatch):
+    # pool._pass runs the ends of control steps (the solution, Algorithm 1, the warm start,
+    # the next first iterate) only in the lanes whose step ends, gathered into
+    # ends_width(L) lanes, in rounds where more end. Every output (the lanes, the steps'
+    # records and rows, the episodes' ends and final carries) must be what the ends run in
+    # every lane give (ENDS_SHARE = 1, as before 2026-12-24's fifth session), in passes
+    # where no lane, at most the width and more than the width end (all three must occur
+    # below). Exact: the same per-lane arithmetic; a lane given another lane's end, or
+    # none, differs outright.
+    from vhmpc_jax import bench
+
+    L = 16
+    width = pool.ends_width(L)
+    assert 1 <= width < L
+    st_ = _loop_static(robot)
+    st_ = st_._replace(solver=st_.solver._replace(batch_axis=batched.BATCH_AXIS))
+    params = bench.population_params(robot, train, bench.draw_population(L, seed=4))
+    lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
+    gathered = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln))
+    monkeypatch.setattr(pool, "ENDS_SHARE", 1)
+    every = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln))
+    every(params, lanes)  # traced now, with the ends in every lane
+    monkeypatch.undo()
+    solved = jax.jit(lambda p, ln: pool._advance_lanes(robot, st_, p, ln)[1])
+    seen = set()
+    for _ in range(200):
+        got, ref = gathered(params, lanes), every(params, lanes)
+        some = np.asarray(lanes.busy & (~lanes.q.solve_now | solved(params, lanes)))
+        ended = int(np.sum(some))
+        seen.add(0 if ended == 0 else 1 if ended <= width else 2)
+        # the lanes, rows and episode ends everywhere; a record where its row is ≥ 0 and a
+        # final carry where its episode ended (elsewhere neither is read: -1 rows and
+        # unended episodes are dropped by run_pool)
+        every_lane = (jax.tree.leaves((g[0], g[2], g[3])) for g in (got, ref))
+        for a, b in zip(*every_lane, strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b)), ended
+        rows, over = np.asarray(ref[2]) >= 0, np.asarray(ref[3])
+        for part, where in ((1, rows), (4, over)):
+            for a, b in zip(jax.tree.leaves(got[part]), jax.tree.leaves(ref[part]), strict=True):
+                assert np.array_equal(np.asarray(a)[where], np.asarray(b)[where]), (part, ended)
+        if seen == {0, 1, 2}:
+            break
+        lanes = got[0]
+    assert seen == {0, 1, 2}, seen
+
+
+def test_ends_width_is_a_share_of_the_lanes_with_a_floor():
+    # every width a pool can have on these machines, and more
+    for lanes in range(1, 513):
+        w = pool.ends_width(lanes)
+        assert 1 <= w <= lanes, lanes
+        assert w == lanes or w >= pool.ENDS_FLOOR, lanes
+        assert w >= lanes // pool.ENDS_SHARE, lanes
+        assert w == lanes or w <= max(pool.ENDS_FLOOR, lanes // pool.ENDS_SHARE), lanes
+        assert pool.load_width(lanes) == w, lanes
+
+
 @functools.cache
 def _chosen_fn():
     """jaxmpc._chosen on one 1-stage iterate (2 controls, 4 rows), five trial points."""

@@ -497,7 +497,8 @@ def run_pool(
 
         def fresh(cand):
             new_p = take(cand)
-            return start(new_p, cand, None if tree is None else jax.tree.map(lambda a: a[cand], tree.carry)), new_p
+            carry = None if tree is None else jax.tree.map(lambda a: a[cand], tree.carry)
+            return start(new_p, cand, carry), new_p
 
         # starting an episode or group (its step: Algorithm 1, the warm start, the first
         # iterate) only in the lanes that load one, gathered as the ends of steps are
