@@ -81,8 +81,13 @@ ENDS_FLOOR = 8
 # 2026-12-24 (on the family-26 EPYC, at 2,000 episodes 64 lanes per device ran 1.15-1.18x
 # as fast as 96 on three populations, at 10,000 about 0.97x; 1.5 before, the best of the
 # splits measured at 500 and 2000 episodes on 2026-12-18, with a pass that cost more per
-# lane: docs/speed.md, "Large batches")
-CLASS_LANES = 1.0
+# lane: docs/speed.md, "Large batches"). 17/16 since 2026-12-24's fifth session, with
+# CLASS_SHARES 1.8:1 (68 lanes per device at 2000 episodes, 44 of horizon 2 and 24 of 20,
+# against 43 and 21; 34 at 500, 22 and 12 against 21 and 11): once the ends of steps ran
+# in gathered lanes the N = 20 class's lanes bound the run, and three more of them cost
+# less than the passes they save (python -m experiments.pool_layouts, docs/speed.md,
+# "Timing inside the program")
+CLASS_LANES = 17 / 16
 # Horizon classes by default (evaluator_layout) where a device has at least CLASS_EPISODES
 # episodes, on a CPU: two classes, the robot's shortest horizon and n_max, with
 # CLASS_SHARES of the lanes, at one width (no narrowing: each width compiles a pass of two
@@ -93,7 +98,7 @@ CLASS_LANES = 1.0
 # and 950 (1.05-1.26x). 1,000 from 2026-12-21 to 24, when the classes took 1.5 times the
 # lanes and ran slower at 500 and 950 per device (docs/jax.md, "Horizon classes")
 CLASS_EPISODES = 100
-CLASS_SHARES = (2.0, 1.0)
+CLASS_SHARES = (1.8, 1.0)
 
 # Which waiting episodes take idle lanes first (make_pool_runner's priority). A pool's run
 # lasts at least as long as its longest episode's iterations, one after another; started
