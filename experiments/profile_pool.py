@@ -4,13 +4,17 @@
                                        [--inertia] [--trials] [--compare-trig]
                                        [--correction-widths 1,2,4,8] [--ends-widths 8,16,64]
                                        [--model-widths 4,8,16,64] [--ends-kernels]
-                                       [--solver-option KEY=VALUE ...]
+                                       [--dispatched] [--classed] [--solver-option KEY=VALUE ...]
 
 On the bench's population (the training scenario, fixed plant mode, Algorithm 1 over
 (threshold, expanded horizon) drawn with seed 0), one device: ``--lanes`` lanes start
 their episodes and the jit-compiled, vmapped pass of :mod:`vhmpc_jax.loop.pool` (one
 interior-point iteration in every lane, the end of a control step where a solve ends)
-runs ``--passes`` times; the best of three such runs is reported per pass. With
+runs ``--passes`` times inside one program (a while loop, :func:`in_program`: what the
+pool pays, without Python's dispatch of each call, which ``--dispatched`` prints beside
+it; docs/speed.md, "Timing inside the program"); the best of three such runs is
+reported per pass, and with ``--classed`` the same for the pass in the evaluator's two
+horizon classes. With
 ``--breakdown``, a ``jax.profiler`` trace of 10 further passes is summed by the loop (XLA
 while loop: the stage-wise scans, the inertia correction's recursions) or top-level code
 each kernel belongs to, with how many of the loops XLA compiled as one call, and the share

@@ -330,9 +330,11 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=
     in the busy lanes whose solve has ended or whose step does not solve: (lanes, the
     steps' records (L, ...) and their rows or −1 where no step ended, whether each episode
     ended, its final carry (meaningful only there)). The ends of steps (the solution's
-    rollout, Algorithm 1, the warm start, the next solve's first iterate) run under a
-    branch, skipped in the passes where no busy lane's step ends: most passes of a narrow
-    pool (docs/jax.md)."""
+    rollout, Algorithm 1, the warm start, the next solve's first iterate) run only in the
+    busy lanes whose step ends, gathered into :func:`ends_width` lanes (in rounds where
+    more end; none in the passes where none does, most passes of a narrow pool): inside
+    the program they cost about the same in every lane they run in (docs/speed.md,
+    "Timing inside the program")."""
     if lengths is not None and len(lengths) > 1:
         lane, solved = _advance_classes(robot, st, p, lane, regions, lengths)
     elif st.solver.linear_solver == "riccati":
