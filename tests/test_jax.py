@@ -1103,6 +1103,7 @@ def test_gathered_ends_of_steps_give_every_lane_the_end_it_has_in_every_lane(rob
     from vhmpc_jax import bench
 
     L = 16
+    monkeypatch.setattr(pool, "ENDS_GATHER_MIN", L)  # gathered at this width too (8 lanes)
     width = pool.ends_width(L)
     assert 1 <= width < L
     st_ = _loop_static(robot)
@@ -1110,6 +1111,7 @@ def test_gathered_ends_of_steps_give_every_lane_the_end_it_has_in_every_lane(rob
     params = bench.population_params(robot, train, bench.draw_population(L, seed=4))
     lanes = jax.jit(jax.vmap(lambda p, e: pool._start(robot, st_, p, e)))(params, jnp.arange(L))
     gathered = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln))
+    gathered(params, lanes)  # traced now, with the ends gathered
     monkeypatch.setattr(pool, "ENDS_SHARE", 1)
     every = jax.jit(lambda p, ln: pool._pass(robot, st_, p, ln))
     every(params, lanes)  # traced now, with the ends in every lane
@@ -1145,6 +1147,7 @@ def test_ends_width_is_a_share_of_the_lanes_with_a_floor():
         assert w == lanes or w >= pool.ENDS_FLOOR, lanes
         assert w >= lanes // pool.ENDS_SHARE, lanes
         assert w == lanes or w <= max(pool.ENDS_FLOOR, lanes // pool.ENDS_SHARE), lanes
+        assert (w < lanes) == (lanes >= pool.ENDS_GATHER_MIN), lanes  # gathered from that width on
         assert pool.load_width(lanes) == w, lanes
 
 

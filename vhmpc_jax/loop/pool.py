@@ -74,9 +74,14 @@ CPU_EPISODES_PER_LANE = 8
 # 64) before 2026-12-21 (docs/speed.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
 # The ends of control steps run in ENDS_SHARE of a pass's lanes, at least ENDS_FLOOR, in
-# rounds of that many where more end (_pass)
+# rounds of that many where more end (_pass), in pools of at least ENDS_GATHER_MIN lanes a
+# device; in every lane of a narrower one, where gathering them cost more than it saved
+# (python -m experiments.pool_ab --variant ends: 0.904 of the wall time at batch 2000, 64
+# lanes a device; 0.920 at batch 500, 34; 1.067 at batch 50, 16 then 2; docs/speed.md,
+# "Timing inside the program")
 ENDS_SHARE = 4
 ENDS_FLOOR = 8
+ENDS_GATHER_MIN = 32
 # Lanes of a pool with horizon classes against one without (default_lanes): 1.0 since
 # 2026-12-24 (on the family-26 EPYC, at 2,000 episodes 64 lanes per device ran 1.15-1.18x
 # as fast as 96 on three populations, at 10,000 about 0.97x; 1.5 before, the best of the
@@ -368,7 +373,10 @@ def load_width(lanes: int) -> int:
 
 def ends_width(lanes: int) -> int:
     """How many of ``lanes`` lanes the ends of control steps run in at once (:func:`_pass`):
-    a share ENDS_SHARE of them, at least ENDS_FLOOR (all of a narrower pool)."""
+    a share ENDS_SHARE of them, at least ENDS_FLOOR; all of a pool narrower than
+    ENDS_GATHER_MIN."""
+    if lanes < ENDS_GATHER_MIN:
+        return lanes
     return min(lanes, max(ENDS_FLOOR, lanes // ENDS_SHARE))
 
 
