@@ -359,6 +359,9 @@ def _pass(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane, regions=
     L = lane.busy.shape[0]
     W = ends_width(L)
     if W >= L:
+        # not in_rounds' every-lane branch: _end_step already keeps the lanes whose step
+        # does not end (and their records and final carries are not read), so the
+        # select of its outputs against the fill would be work for nothing
         return jax.lax.cond(jnp.any(some), lambda lane: ends(p, lane, solved), none, lane)
     # the ending lanes gathered into W lanes at a time (the ends cost about the same per
     # lane whether it ends or not, and about one lane in five ends its step in a pass)
