@@ -17,6 +17,10 @@ interior-point iteration, each written both ways on the same drawn data (N = 20 
   (θ, v, ω) (as :func:`jaxmpc._rk4_curvature`), by ``jax.jacfwd``/``jax.hessian`` under
   ``vmap`` against forward-mode products (``jax.jvp``) along lane-last basis directions.
 
+Each layout is also run on its lanes permuted: ``position_invariant`` says whether
+every lane's result is then the same to the bit (a lane's arithmetic independent of the
+lane it runs in, which the pool's results rest on: tests/test_tune.py's padded batch).
+
 Both layouts compiled in one process and timed in alternation (``--rounds``, the order
 reversed every round), each time the best of five runs of ``--calls`` calls; the
 machine's speed drifts, so compare the two within a round. Run it under ``taskset -c
@@ -198,6 +202,15 @@ def max_diff(a, b) -> float:
     return max(float(jnp.max(jnp.abs(x - y))) for x, y in pairs)
 
 
+def position_invariant(f, args, rng) -> bool:
+    """Whether each lane's result of ``f`` (lanes first in and out) is the same to the bit
+    with the lanes permuted: a lane's arithmetic independent of the lane it runs in."""
+    perm = rng.permutation(args[0].shape[0])
+    a = f(*args)
+    b = f(*(x[perm] for x in args))
+    return all(bool(jnp.array_equal(x[perm], y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.layout", description=__doc__.splitlines()[0])
     ap.add_argument("--lanes", default="64,128", help="comma-separated lane counts")
@@ -218,12 +231,15 @@ def main(argv: list[str] | None = None) -> int:
             ratios = [a / b for a, b in zip(times["lanes_first"], times["lanes_last"], strict=True)]
             row = {**{k: [round(v, 1) for v in t] for k, t in times.items()}, "ratio_per_round": ratios}
             row["max_abs_diff"] = diff
+            perm_rng = np.random.default_rng(1)
+            row["position_invariant"] = {k: position_invariant(f, data, perm_rng) for k, f in order}
             result["parts"][f"{name}@{L}"] = row
             print(
                 f"{name:8s} {L:4d} lanes: lanes first {min(times['lanes_first']):8.1f} µs, lanes last "
                 f"{min(times['lanes_last']):8.1f} µs per call (best of rounds); first/last per round "
                 + ", ".join(f"{r:.2f}" for r in ratios)
-                + f"; max |difference| {diff:.1e}"
+                + f"; max |difference| {diff:.1e}; the same to the bit with the lanes permuted: "
+                + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in row["position_invariant"].items())
             )
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -62,6 +62,15 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``prefix_rollout`` (a candidate, likewise): ``base`` computes the rollout as prefix sums
   of the step's headings and increments (:func:`prefix_sum_rollout`), ``new`` as the
   code's loop over the stages.
+- ``ends``: ``base`` runs the ends of control steps in every lane of a pass where one
+  ends (``pool.ENDS_SHARE=1``), ``new`` gathered into a quarter of the lanes
+  (:func:`vhmpc_jax.loop.pool.ends_width`).
+- ``loads``: ``base`` starts a loaded lane's first step in every lane
+  (``pool.load_width`` = all lanes), ``new`` in the gathered lanes
+  (:func:`vhmpc_jax.loop.pool.load_width`).
+- ``lanes_last``: ``base`` runs the pool's Riccati recursion and LQ forward pass under
+  ``vmap`` (``pool.LANES_LAST=False``, lane-first blocks), ``new`` over the lanes' blocks
+  with the lane axis last (:func:`vhmpc_jax.loop.pool._lanes_system`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -79,7 +88,7 @@ horizon classes at batch 2000). Variants (``--variant``):
   shifted, its grown stages at rest (``Options.recall_tol=None``), ``new`` from the last
   long plan where the robot is back at its state (the default, 1e-3).
 
-The first twelve change code (a context manager around ``base``'s tracing), the last six
+The first fifteen change code (a context manager around ``base``'s tracing), the last six
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -110,7 +119,8 @@ def dot_products():
     saved = jaxmpc._mm
     jaxmpc._mm = lambda a, b: a @ b
     try:
-        with jaxmpc.fresh_traces():  # the jitted recursions traced anew, with these products
+        # the recursions traced anew, with these products, under vmap (``@`` is lane-first)
+        with jaxmpc.fresh_traces(), pool_constant("LANES_LAST", False):
             yield
     finally:
         jaxmpc._mm = saved
@@ -474,6 +484,7 @@ VARIANTS = {
     "prefix_rollout": prefix_sums,
     "ends": lambda: pool_constant("ENDS_SHARE", 1),
     "loads": lambda: pool_constant("load_width", lambda lanes: lanes),
+    "lanes_last": lambda: pool_constant("LANES_LAST", False),
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

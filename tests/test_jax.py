@@ -445,6 +445,63 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
 
 
 @jax.jit
+def _lane_first_and_last(A, B, Q, q, PN, pN, delta):
+    """The Riccati gains, pivot counts and forward pass of L problems (a leading axis)
+    under vmap, and by the recursions' lane-last form (the lanes moved to the last axis,
+    as the pool runs them), moved back."""
+    first = jax.vmap(lambda *a: jaxmpc.riccati(*a, delta))(A, B, Q, q, PN, pN)
+    fwd_first = jax.vmap(jaxmpc.lq_forward)(*first[:2], A, B)
+    last = jaxmpc.riccati(*(jnp.moveaxis(a, 0, -1) for a in (A, B, Q, q, PN, pN)), delta)
+    fwd_last = jaxmpc.lq_forward(*last[:2], *(jnp.moveaxis(a, 0, -1) for a in (A, B)))
+    back = [jnp.moveaxis(a, -1, 0) for a in (*last[:2], *fwd_last)]
+    return (*first, *fwd_first), (back[0], back[1], last[2], back[2], back[3])
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), lanes=st.integers(1, 9), delta=st.floats(-3.0, 20.0))
+def test_riccati_with_the_lanes_last_gives_each_lanes_recursion(evaluation, robot, seed, lanes, delta):
+    # The pool runs the Riccati recursion and the LQ forward pass over its lanes' blocks
+    # with the lane axis last (pool.LANES_LAST), not under vmap. On the stage models of
+    # drawn problems (each lane its own state, controls, multipliers and horizon, a
+    # barrier-like term on every stage), each lane must get the pivot count its own
+    # recursion gives, at the drawn shift (some systems indefinite) and at one that makes
+    # every lane's positive definite; and, where its system is positive definite (the
+    # only gains the solver takes from this recursion: an indefinite one is corrected),
+    # the same gains, feed-forwards and forward pass. Tolerance 1e-12 relative to each
+    # output's size: XLA fuses the two forms' products differently (fused multiply-adds),
+    # so they round differently; an indexing slip between lanes or blocks differs at
+    # order one. (An indefinite system's pivots can pass near zero, where that rounding
+    # is amplified: test_riccati_step_and_inertia_equal_the_condensed_dense_system.)
+    rng = np.random.default_rng(seed)
+    w = batched.weights(robot, 1.0)
+    models, blocks, lowest = [], [], []
+    for _ in range(lanes):
+        x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
+        U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
+        z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
+        n = int(rng.integers(1, N_MAX + 1))
+        sm = _stage_model(w, _obs(evaluation), x0, jnp.asarray(evaluation.goal), n, U, z)
+        Q = sm.H + jax.vmap(jnp.diag)(jnp.asarray(rng.uniform(0.0, 3.0, size=(N_MAX, 5))))
+        models.append(sm)
+        blocks.append(Q)
+        lowest.append(float(np.linalg.eigvalsh(np.asarray(_condense(sm._replace(H=Q)).hess_l)).min()))
+    sm = jax.tree.map(lambda *a: jnp.stack(a), *models)
+    system = (sm.A, sm.B, jnp.stack(blocks), sm.gy, sm.HN, sm.gN)
+    names = ("gains", "feed-forwards", "negative pivots", "states", "controls")
+    definite_somewhere = False
+    for shift in (delta, max(0.0, -min(lowest)) + 0.1):
+        first, last = (dict(zip(names, (np.asarray(a) for a in r), strict=True)) for r in _lane_first_and_last(*system, shift))
+        assert np.array_equal(first["negative pivots"], last["negative pivots"]), shift
+        definite = first["negative pivots"] == 0
+        definite_somewhere |= bool(definite.any())
+        for name in ("gains", "feed-forwards", "states", "controls"):
+            a, b = first[name][definite], last[name][definite]
+            assert a.shape == b.shape, name
+            assert np.abs(a - b).max(initial=0.0) <= 1e-12 * max(1.0, np.abs(a).max(initial=0.0)), (name, shift)
+    assert definite_somewhere  # the second shift makes every lane's system positive definite
+
+
+@jax.jit
 def _newton_steps(w, obs, x0, goal, n, u, s, z, mu):
     """The Newton step Δu of one problem by each linear solver under each inertia test
     ({(test, solver): Δu}) and the smallest eigenvalue of its condensed system K."""
