@@ -68,9 +68,6 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``loads``: ``base`` starts a loaded lane's first step in every lane
   (``pool.load_width`` = all lanes), ``new`` in the gathered lanes
   (:func:`vhmpc_jax.loop.pool.load_width`).
-- ``lanes_last``: ``base`` runs the pool's Riccati recursion and LQ forward pass under
-  ``vmap`` (``pool.LANES_LAST=False``, lane-first blocks), ``new`` over the lanes' blocks
-  with the lane axis last (:func:`vhmpc_jax.loop.pool._lanes_system`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -87,8 +84,10 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``recall``: ``base`` starts every lengthened-horizon solve from the previous plan
   shifted, its grown stages at rest (``Options.recall_tol=None``), ``new`` from the last
   long plan where the robot is back at its state (the default, 1e-3).
+- ``tolerance``: ``base`` ends a solve at E_0 ≤ 1e-6 (``Options.tol``, as before
+  2026-12-24's seventh session), ``new`` at 1e-5 (the default).
 
-The first fifteen change code (a context manager around ``base``'s tracing), the last six
+The first fourteen change code (a context manager around ``base``'s tracing), the last seven
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -119,8 +118,7 @@ def dot_products():
     saved = jaxmpc._mm
     jaxmpc._mm = lambda a, b: a @ b
     try:
-        # the recursions traced anew, with these products, under vmap (``@`` is lane-first)
-        with jaxmpc.fresh_traces(), pool_constant("LANES_LAST", False):
+        with jaxmpc.fresh_traces():  # the jitted recursions traced anew, with these products
             yield
     finally:
         jaxmpc._mm = saved
@@ -484,7 +482,6 @@ VARIANTS = {
     "prefix_rollout": prefix_sums,
     "ends": lambda: pool_constant("ENDS_SHARE", 1),
     "loads": lambda: pool_constant("load_width", lambda lanes: lanes),
-    "lanes_last": lambda: pool_constant("LANES_LAST", False),
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),
@@ -493,6 +490,7 @@ STATIC_VARIANTS = {
     "barrier": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="off", kappa_eps=10.0)),
     "box_every": lambda st: st._replace(solver=st.solver._replace(box_dual_estimate="first")),
     "recall": lambda st: st._replace(solver=st.solver._replace(recall_tol=None)),
+    "tolerance": lambda st: st._replace(solver=st.solver._replace(tol=1e-6)),
 }
 
 

@@ -445,63 +445,6 @@ def test_riccati_step_and_inertia_equal_the_condensed_dense_system(evaluation, r
 
 
 @jax.jit
-def _lane_first_and_last(A, B, Q, q, PN, pN, delta):
-    """The Riccati gains, pivot counts and forward pass of L problems (a leading axis)
-    under vmap, and by the recursions' lane-last form (the lanes moved to the last axis,
-    as the pool runs them), moved back."""
-    first = jax.vmap(lambda *a: jaxmpc.riccati(*a, delta))(A, B, Q, q, PN, pN)
-    fwd_first = jax.vmap(jaxmpc.lq_forward)(*first[:2], A, B)
-    last = jaxmpc.riccati(*(jnp.moveaxis(a, 0, -1) for a in (A, B, Q, q, PN, pN)), delta)
-    fwd_last = jaxmpc.lq_forward(*last[:2], *(jnp.moveaxis(a, 0, -1) for a in (A, B)))
-    back = [jnp.moveaxis(a, -1, 0) for a in (*last[:2], *fwd_last)]
-    return (*first, *fwd_first), (back[0], back[1], last[2], back[2], back[3])
-
-
-@settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 10_000), lanes=st.integers(1, 9), delta=st.floats(-3.0, 20.0))
-def test_riccati_with_the_lanes_last_gives_each_lanes_recursion(evaluation, robot, seed, lanes, delta):
-    # The pool runs the Riccati recursion and the LQ forward pass over its lanes' blocks
-    # with the lane axis last (pool.LANES_LAST), not under vmap. On the stage models of
-    # drawn problems (each lane its own state, controls, multipliers and horizon, a
-    # barrier-like term on every stage), each lane must get the pivot count its own
-    # recursion gives, at the drawn shift (some systems indefinite) and at one that makes
-    # every lane's positive definite; and, where its system is positive definite (the
-    # only gains the solver takes from this recursion: an indefinite one is corrected),
-    # the same gains, feed-forwards and forward pass. Tolerance 1e-12 relative to each
-    # output's size: XLA fuses the two forms' products differently (fused multiply-adds),
-    # so they round differently; an indexing slip between lanes or blocks differs at
-    # order one. (An indefinite system's pivots can pass near zero, where that rounding
-    # is amplified: test_riccati_step_and_inertia_equal_the_condensed_dense_system.)
-    rng = np.random.default_rng(seed)
-    w = batched.weights(robot, 1.0)
-    models, blocks, lowest = [], [], []
-    for _ in range(lanes):
-        x0 = jnp.asarray([rng.uniform(0.5, 6.0), rng.uniform(0.5, 6.0), rng.uniform(-3, 3)])
-        U = jnp.asarray(rng.uniform(-0.6, 0.6, size=(N_MAX, 2)))
-        z = jnp.asarray(rng.uniform(0.0, 5.0, size=(N_MAX, CAP)))
-        n = int(rng.integers(1, N_MAX + 1))
-        sm = _stage_model(w, _obs(evaluation), x0, jnp.asarray(evaluation.goal), n, U, z)
-        Q = sm.H + jax.vmap(jnp.diag)(jnp.asarray(rng.uniform(0.0, 3.0, size=(N_MAX, 5))))
-        models.append(sm)
-        blocks.append(Q)
-        lowest.append(float(np.linalg.eigvalsh(np.asarray(_condense(sm._replace(H=Q)).hess_l)).min()))
-    sm = jax.tree.map(lambda *a: jnp.stack(a), *models)
-    system = (sm.A, sm.B, jnp.stack(blocks), sm.gy, sm.HN, sm.gN)
-    names = ("gains", "feed-forwards", "negative pivots", "states", "controls")
-    definite_somewhere = False
-    for shift in (delta, max(0.0, -min(lowest)) + 0.1):
-        first, last = (dict(zip(names, (np.asarray(a) for a in r), strict=True)) for r in _lane_first_and_last(*system, shift))
-        assert np.array_equal(first["negative pivots"], last["negative pivots"]), shift
-        definite = first["negative pivots"] == 0
-        definite_somewhere |= bool(definite.any())
-        for name in ("gains", "feed-forwards", "states", "controls"):
-            a, b = first[name][definite], last[name][definite]
-            assert a.shape == b.shape, name
-            assert np.abs(a - b).max(initial=0.0) <= 1e-12 * max(1.0, np.abs(a).max(initial=0.0)), (name, shift)
-    assert definite_somewhere  # the second shift makes every lane's system positive definite
-
-
-@jax.jit
 def _newton_steps(w, obs, x0, goal, n, u, s, z, mu):
     """The Newton step Δu of one problem by each linear solver under each inertia test
     ({(test, solver): Δu}) and the smallest eigenvalue of its condensed system K."""
@@ -718,7 +661,7 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     # member is frozen while the batch's others iterate: the member that ends first,
     # solved in a batch of its own copies (the same program), ends at the same iteration
     # with bit for bit the same solution.
-    # The default end, E_0 ≤ 1e-6 (IPOPT's acceptable_tol), stops no later, within 1e-4 of
+    # The default end, E_0 ≤ 1e-5, stops no later, within 1e-4 of
     # the first control and 1e-6 of the cost (relative): what the last decade of E_0 moves.
     solve_batch = jax.jit(
         jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
@@ -726,7 +669,7 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     fixed = jaxmpc.Options(mu_strategy="fixed", iters=30)
     mono = jaxmpc.Options(mu_strategy="monotone", tol=1e-8)
     default = jaxmpc.Options()
-    assert default.mu_strategy == "monotone" and default.tol == 1e-6
+    assert default.mu_strategy == "monotone" and default.tol == 1e-5
     configs = ((train, 6, False), (evaluation, 12, True))
     cases = [(sc, n, cbf, _ipopt_problems(sc, robot, n, cbf, every=20)) for sc, n, cbf in configs]
     for scenario, n, cbf, probs in cases:  # one batch size (the last problem repeated): one compilation
@@ -756,8 +699,8 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
 def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(train, robot):
     # Solution.lam_box are the input box's multipliers: re-solving a problem from its own
     # solution with them (zb0) takes fewer iterations than with the box's duals restarted,
-    # to the same solution (each ends at E_0 ≤ 1e-6: the controls in use agree to 1e-5, far
-    # below the issue's 0.02). A warm start that enters an obstacle ignores them: bit for
+    # to the same solution (each ends at E_0 ≤ 1e-5: the controls in use agree to 1e-4, far
+    # below the issue's 0.02; 2e-5 apart, measured). A warm start that enters an obstacle ignores them: bit for
     # bit the restarted solve. (Without the box duals' estimate, which gives a restarted
     # solve much of what they give: the test below.)
     n = 8
@@ -785,12 +728,13 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     for i in range(len(probs)):
         box = np.asarray(a.lam_box[i])
         resid = grads[i].reshape(N_MAX, 2) - (box[:, :2] - box[:, 2:])
-        assert np.abs(resid[:n]).max() <= 1e-6 * (1.0 + np.abs(box).max()), resid[:n]
+        # to the solve's end test: ‖∇L‖∞ ≤ tol·s_d (E_0's dual scaling), here at most 1 + max λ
+        assert np.abs(resid[:n]).max() <= opt.tol * (1.0 + np.abs(box).max()), resid[:n]
     warm = solve_batch(x0, a.U, a.lam, a.lam_box, True)
     restarted = solve_batch(x0, a.U, a.lam, zb_zeros, True)
     # over the stages in use (a padded stage's control has no cost: any point of its box)
-    assert np.abs(np.asarray(warm.U - a.U)[:, :n]).max() <= 1e-5
-    assert np.abs(np.asarray(restarted.U - a.U)[:, :n]).max() <= 1e-5
+    assert np.abs(np.asarray(warm.U - a.U)[:, :n]).max() <= 1e-4
+    assert np.abs(np.asarray(restarted.U - a.U)[:, :n]).max() <= 1e-4
     assert np.asarray(warm.iterations).mean() < np.asarray(restarted.iterations).mean()
     # full speed into the training box from just outside it: the start is infeasible
     box = next(o for o in train.obstacles if o.kind == "box")
@@ -1854,7 +1798,8 @@ def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(tr
     # box's duals restarted at μ/s: without the estimate the first Newton step leaves the
     # box and is cut, mostly to a few per cent, by the fraction to the boundary; with it the first
     # step is whole, the solves take fewer iterations, and both reach the same solution
-    # (each ends at E_0 ≤ 1e-6: their controls in use agree to 1e-5, far below the issue's 0.02).
+    # (each ends at E_0 ≤ 1e-5: their controls in use agree to 1e-4, far below the issue's 0.02;
+    # 2e-5 apart, measured).
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
     probs = _ipopt_problems(train, robot, n, False, every=15)
@@ -1882,5 +1827,5 @@ def test_box_dual_estimate_takes_the_first_step_of_a_solve_on_its_bound_whole(tr
     assert np.median(cut) <= 0.05 and np.all(cut <= 0.5), cut
     for sol in (est, plain):
         assert np.all(np.asarray(sol.feasible))
-        assert np.abs(np.asarray(sol.U - cold.U)[:, :n]).max() <= 1e-5
+        assert np.abs(np.asarray(sol.U - cold.U)[:, :n]).max() <= 1e-4
     assert np.asarray(est.iterations).mean() < np.asarray(plain.iterations).mean()

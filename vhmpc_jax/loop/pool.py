@@ -73,11 +73,6 @@ CPU_EPISODES_PER_LANE = 8
 # 3 % of the lane-iterations need it (1.4 of 64 lanes per pass after the first); one in 8 (8 of
 # 64) before 2026-12-21 (docs/speed.md, "The inertia correction in fewer lanes")
 CORRECTION_SHARE = 32
-# True: the pool's Riccati recursion and LQ forward pass run over the lanes' blocks with
-# the lane axis last (jaxmpc.riccati's lane-last form), not under vmap (docs/speed.md, "The
-# recursions with the lanes last"); False: under vmap, as before 2026-12-24's seventh session
-# (experiments.pool_ab --variant lanes_last's base).
-LANES_LAST = True
 # The ends of control steps run in ENDS_SHARE of a pass's lanes, at least ENDS_FLOOR, in
 # rounds of that many where more end (_pass), in pools of at least ENDS_GATHER_MIN lanes a
 # device; in every lane of a narrower one, where gathering them cost more than it saved
@@ -170,43 +165,6 @@ def _lane_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     return lin, pb.riccati_system(lin.model, lin.gu, lane.it.s, lin.z, lin.mu)
 
 
-def _lane_blocks(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
-    """A lane's iteration up to its Newton system's blocks: (:class:`jaxmpc.Linearized`,
-    the LQ blocks (Q, q) of :meth:`jaxmpc._Problem._blocks`)."""
-    pb = _problem(Loop(robot, st, p), lane.c, lane.q)
-    lin = jaxmpc._linearized(pb, lane.it)
-    return lin, pb._blocks(lin.model, lin.gu, lane.it.s, lin.z, lin.mu)
-
-
-def _last(a):
-    return jnp.moveaxis(a, 0, -1)
-
-
-def _first(a):
-    return jnp.moveaxis(a, -1, 0)
-
-
-def _lanes_system(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
-    """:func:`_lane_system` in every lane (a leading axis L). With :data:`LANES_LAST` (and
-    the "ipopt" inertia test, one recursion at δ = 0) the recursion runs over the lanes'
-    blocks moved to the last axis (:func:`jaxmpc.riccati`'s lane-last form), not under
-    ``vmap``: each lane's arithmetic is the same, its products vectorised over the lanes."""
-    if not (LANES_LAST and st.solver.inertia_test == "ipopt"):
-        return jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
-    lin, (Q, q) = jax.vmap(lambda p, ln: _lane_blocks(robot, st, p, ln))(p, lane)
-    sm = lin.model
-    K, k, neg = jaxmpc.riccati(*(_last(a) for a in (sm.A, sm.B, Q, q, sm.HN, sm.gN)), 0.0)
-    return lin, jaxmpc.RiccatiSystem(Q, q, _first(K), _first(k), neg == 0)
-
-
-def _lanes_forward(K, k, A, B):
-    """:func:`jaxmpc.lq_forward` in every lane (a leading axis L), lane-last with
-    :data:`LANES_LAST` (as :func:`_lanes_system`): states (L, N, 3), controls (L, N, 2)."""
-    if not LANES_LAST:
-        return jax.vmap(jaxmpc.lq_forward)(K, k, A, B)
-    return tuple(_first(a) for a in jaxmpc.lq_forward(*(_last(a) for a in (K, k, A, B))))
-
-
 def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane):
     """One interior-point iteration in every lane (``p``, ``lane``: a leading axis L),
     as :func:`_advance` under ``vmap``, but the inertia correction of an indefinite
@@ -218,7 +176,7 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     time (docs/jax.md). Likewise the line search's trial points after the first run only
     in the lanes whose first does not decrease the merit (:func:`other_trials`)."""
     opt = st.solver
-    lin, sys = _lanes_system(robot, st, p, lane)
+    lin, sys = jax.vmap(lambda p, ln: _lane_system(robot, st, p, ln))(p, lane)
     lane = lane._replace(it=jaxmpc.at_duals(lane.it, lin))
     sm = lin.model
     system = (sm.A, sm.B, sys.Q, sys.q, sm.HN, sm.gN)
@@ -227,17 +185,13 @@ def _advance_lanes(robot: RobotConfig, st: Static, p: EpisodeParams, lane: Lane)
     every = jax.vmap(lambda *a: jaxmpc.corrected_gains(opt, *a))
     Kc, kc = corrected(every, system, plain, need)
 
-    # the step from the test's gains where the system is positive definite, else the corrected
-    K, k = (jnp.where(_b(sys.definite, a), a, c) for a, c in ((sys.K, Kc), (sys.k, kc)))
-    dX, dU = _lanes_forward(K, k, sm.A, sm.B)
-
-    def first(p, ln, lin, dX, dU):
+    def first(p, ln, lin, sys, Kc, kc):
         pb = _problem(Loop(robot, st, p), ln.c, ln.q)
-        step = pb.lq_step_along(lin.model, lin.gu, ln.it.s, dX, dU)
+        step = pb.riccati_finish(lin.model, lin.gu, ln.it.s, sys, Kc, kc)
         tr = jaxmpc._trial(pb, ln.it, lin, step)
         return tr, jaxmpc._candidate(pb, ln.it, lin.mu, tr, opt.alphas[0])
 
-    tr, trial = jax.vmap(first)(p, lane, lin, dX, dU)
+    tr, trial = jax.vmap(first)(p, lane, lin, sys, Kc, kc)
     if len(opt.alphas) > 1:
         # the other trial points only where the first does not decrease the merit (about
         # 4 in 10,000 of the lanes' iterations along the bench's closed loops:

@@ -491,18 +491,10 @@ def _inv2(M):
 def _mm(a, b):
     """a @ b for small matrices (b a matrix or a vector) as a sum of elementwise products
     over the contracted index: no dot and no reduction, so XLA fuses it with its
-    neighbours (a recursion step's products were a kernel each). The matrices' indices
-    are the first two axes (a vector's the first); any trailing axes are lanes, the same
-    in both (:func:`riccati`'s lane-last form), so b is a vector where it has one axis
-    fewer than a."""
-    if b.ndim == a.ndim - 1:
+    neighbours (a recursion step's products were a kernel each)."""
+    if b.ndim == 1:
         return sum(a[:, j] * b[j] for j in range(a.shape[1]))
-    return sum(a[:, j, None] * b[None, j] for j in range(a.shape[1]))
-
-
-def _t(a):
-    """A small matrix's transpose (its first two axes; trailing axes are lanes)."""
-    return jnp.swapaxes(a, 0, 1)
+    return sum(a[:, j, None] * b[None, j, :] for j in range(a.shape[1]))
 
 
 @_traced_once()
@@ -514,34 +506,25 @@ def riccati(A, B, Q, q, PN, pN, delta):
     condensed Hessian's LDLᵀ (eliminating u_{N−1} first), so by Sylvester's law of inertia
     the number of their negative eigenvalues is the number of eigenvalues of the condensed
     K + δI below zero. Returns the gains (N, 2, 3), feed-forwards (N, 2) and that count.
-
-    Any axes after a block's are lanes (A (N, 3, 3, L), ..., PN (3, 3, L), pN (3, L); the
-    gains (N, 2, 3, L), the counts (L,)): the lanes' recursions side by side, each step's
-    products over contiguous lanes, which XLA's loops vectorise where ``vmap``'s lane-first
-    blocks (2 to 5 contiguous entries) do not (:mod:`vhmpc_jax.loop.pool` calls it so,
-    docs/speed.md, "The recursions with the lanes last"). Each lane's arithmetic is the
-    same in both forms.
     """
-    lanes = PN.shape[2:]
-    I2 = jnp.eye(2, dtype=A.dtype).reshape(2, 2, *(1 for _ in lanes))
+    I2 = jnp.eye(2, dtype=A.dtype)
 
     def back(carry, inp):
         P, p, neg = carry
         a, b, Qk, qk = inp
         PA, PB = _mm(P, a), _mm(P, b)
-        Huu = Qk[3:, 3:] + delta * I2 + _mm(_t(b), PB)
-        Hux = Qk[3:, :3] + _mm(_t(b), PA)
-        Hxx = Qk[:3, :3] + _mm(_t(a), PA)
+        Huu = Qk[3:, 3:] + delta * I2 + _mm(b.T, PB)
+        Hux = Qk[3:, :3] + _mm(b.T, PA)
+        Hxx = Qk[:3, :3] + _mm(a.T, PA)
         inv, det = _inv2(Huu)
         tr = Huu[0, 0] + Huu[1, 1]
         neg = neg + jnp.where(det <= 0.0, 1, jnp.where(tr < 0.0, 2, 0))
         K = -_mm(inv, Hux)
-        k = -_mm(inv, qk[3:] + _mm(_t(b), p))
-        P = Hxx + _mm(_t(Hux), K)
-        return (0.5 * (P + _t(P)), qk[:3] + _mm(_t(a), p) + _mm(_t(Hux), k), neg), (K, k)
+        k = -_mm(inv, qk[3:] + _mm(b.T, p))
+        P = Hxx + _mm(Hux.T, K)
+        return (0.5 * (P + P.T), qk[:3] + _mm(a.T, p) + _mm(Hux.T, k), neg), (K, k)
 
-    init = (PN, pN, jnp.zeros(lanes, dtype=int))
-    (_, _, neg), (K, k) = jax.lax.scan(back, init, (A, B, Q, q), reverse=True)
+    (_, _, neg), (K, k) = jax.lax.scan(back, (PN, pN, jnp.asarray(0)), (A, B, Q, q), reverse=True)
     return K, k, neg
 
 
@@ -569,15 +552,14 @@ def first_definite(negatives, shifts, group: int):
 
 def lq_forward(K, k, A, B):
     """Forward pass of the Riccati solution from x_0 = 0: states x_0..x_{N−1} (N, 3) and
-    controls (N, 2) (x_N: A_{N−1} x_{N−1} + B_{N−1} u_{N−1}). Trailing axes are lanes,
-    as in :func:`riccati` (states (N, 3, L), controls (N, 2, L))."""
+    controls (N, 2) (x_N: A_{N−1} x_{N−1} + B_{N−1} u_{N−1})."""
 
     def fwd(x, inp):
         Kk, kk, a, b = inp
         u = _mm(Kk, x) + kk
         return _mm(a, x) + _mm(b, u), (x, u)
 
-    _, (xs, us) = jax.lax.scan(fwd, jnp.zeros((3, *A.shape[3:]), A.dtype), (K, k, A, B))
+    _, (xs, us) = jax.lax.scan(fwd, jnp.zeros(3, A.dtype), (K, k, A, B))
     return xs, us
 
 
@@ -671,11 +653,13 @@ class Options(NamedTuple):
     kappa_eps: float = 100.0
     kappa_mu: float = 0.2
     theta_mu: float = 1.5
-    # E_0 at which a solve ends: IPOPT's acceptable_tol (1e-6), not its tol (1e-8, which the
-    # reference's IPOPT solves use). Along the bench's closed loops the last decade costs
-    # about one iteration in seven (12 % of them), and every fidelity figure stays far
-    # inside its target (docs/jax.md, "The solver"). tol=1e-8 gives IPOPT's own end.
-    tol: float = 1e-6
+    # E_0 at which a solve ends: 1e-5 since 2026-12-24's seventh session (IPOPT's default
+    # acceptable_tol, 1e-6, before; the released code sets IPOPT's to 1e-4), not its tol
+    # (1e-8, which the reference's IPOPT solves use). Along the bench's closed loops the
+    # decade from 1e-8 to 1e-7 cost about one iteration in seven, the one from 1e-6 to 1e-5
+    # about one in thirty-seven; every fidelity figure stays far inside its target
+    # (docs/jax.md, "Deviation: the tolerance"; 1e-4 does not). tol=1e-8 gives IPOPT's end.
+    tol: float = 1e-5
     # the shift of the differentiated step at a solution (Options.differentiable, the
     # "plain" step), and the floor on λ_min of inertia_test="floor"
     reg: float = 1e-6
@@ -973,11 +957,7 @@ class _Problem:
         """(Δu, Δs, ∇f·Δu) from the Riccati gains (K, k) of the shifted system. The forward
         pass's states are the rollout's tangent along Δu (x_0 fixed), so the slope is
         Σ_k gy_k·(Δx_k, Δu_k) + gN·Δx_N with no further pass through the dynamics."""
-        return _Problem.lq_step_along(sm, gu, s, *lq_forward(K, k, sm.A, sm.B))
-
-    @staticmethod
-    def lq_step_along(sm: StageModel, gu, s, dX, dU):
-        """(Δu, Δs, ∇f·Δu) from the forward pass's states and controls (:func:`lq_forward`)."""
+        dX, dU = lq_forward(K, k, sm.A, sm.B)
         du = dU.reshape(-1)
         dY = jnp.concatenate([dX, dU], axis=1)
         dc = jnp.einsum("kcy,ky->kc", sm.Cy, dY).reshape(-1)
