@@ -68,6 +68,9 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``loads``: ``base`` starts a loaded lane's first step in every lane
   (``pool.load_width`` = all lanes), ``new`` in the gathered lanes
   (:func:`vhmpc_jax.loop.pool.load_width`).
+- ``position_hessian``: ``base`` takes the stage model's clearance Hessians forward over
+  reverse (``jax.hessian``), as before 2026-12-24's seventh session; ``new`` forward over
+  forward (:func:`vhmpc_jax.solvers.jaxmpc._position_hessian`).
 - ``kinds``: ``base`` evaluates both obstacle distances in every slot and selects one by
   its code (``Static.obstacle_kind=None``), ``new`` the training scenario's one kind, the
   box's (as the bench's setup sets it).
@@ -87,7 +90,7 @@ horizon classes at batch 2000). Variants (``--variant``):
 - ``tolerance``: ``base`` ends a solve at E_0 ≤ 1e-6 (``Options.tol``, as before
   2026-12-24's seventh session), ``new`` at 1e-5 (the default).
 
-The first fourteen change code (a context manager around ``base``'s tracing), the last seven
+The first fifteen change code (a context manager around ``base``'s tracing), the last seven
 the pool's :class:`vhmpc_jax.loop.batched.Static` (:func:`base_of`).
 
 A diagnostic, not a test.
@@ -331,6 +334,12 @@ def two_corrections():
         pool.corrected = saved
 
 
+def reverse_position_hessians():
+    """Within: the stage model's clearance Hessians by ``jax.hessian`` (forward over
+    reverse, as before 2026-12-24's seventh session)."""
+    return patched(_position_hessian=jax.hessian)
+
+
 @contextlib.contextmanager
 def pool_constant(name: str, value):
     """Within: :mod:`vhmpc_jax.loop.pool`'s module constant ``name`` set to ``value`` (read
@@ -482,6 +491,7 @@ VARIANTS = {
     "prefix_rollout": prefix_sums,
     "ends": lambda: pool_constant("ENDS_SHARE", 1),
     "loads": lambda: pool_constant("load_width", lambda lanes: lanes),
+    "position_hessian": reverse_position_hessians,
 }
 STATIC_VARIANTS = {
     "kinds": lambda st: st._replace(obstacle_kind=None),

@@ -353,18 +353,19 @@ def stage_model(
         curvature weighted by p_{k+1} − ∂(z·clearance)/∂x_{k+1}; tests/test_jax.py checks
         it against the Hessian through the whole rollout. (Forward-over-forward through
         the whole stage function, 25 directions through RK4 and every slot's distances,
-        cost 3× the arithmetic and ~1.5× the time.)"""
+        cost 3× the arithmetic and ~1.5× the time.) The clearances' 2 × 2 Hessians are
+        forward over forward (:func:`_position_hessian`)."""
 
         def weighted(pos):
             return jnp.dot(zk, clearances(pos))
 
         g1 = zk @ G1  # ∂(z·clearance)/∂(px, py) at x_{k+1}
-        D1 = jax.hessian(weighted)(x1[:2])
+        D1 = _position_hessian(weighted)(x1[:2])
         wv = pk - jnp.concatenate([g1, jnp.zeros(1, dt)])
         H = _rk4_curvature(dyn, y, D, wv) + m_k * jax.hessian(cost)(y) - F[:2].T @ D1 @ F[:2]
         if obs.plain:
             return H
-        return H.at[:2, :2].add(kprev * jax.hessian(weighted)(y[:2]))
+        return H.at[:2, :2].add(kprev * _position_hessian(weighted)(y[:2]))
 
     H = jax.vmap(hessian)(Y, X[1:], mk, cm[:, None] * zm, p_next, Fy, G1, D)  # (N, 5, 5)
     H = H.at[:, :3, :3].add(tk[:-1, None, None] * phi_xx)
@@ -380,6 +381,14 @@ def stage_model(
         HN=tk[-1] * phi_xx,
         gl=gl,
     )
+
+
+def _position_hessian(f):
+    """The Hessian of a function of a position (2,) in the stage model, forward over
+    forward: 0.98 of the wall time of ``jax.hessian`` (forward over reverse, as before
+    2026-12-24's seventh session) at batch 2000 (``experiments.pool_ab --variant
+    position_hessian``; docs/speed.md, "The clearances' Hessians")."""
+    return jax.jacfwd(jax.jacfwd(f))
 
 
 def _rk4_derivatives(dyn, y):
