@@ -208,7 +208,8 @@ def position_invariant(f, args, rng) -> bool:
     perm = rng.permutation(args[0].shape[0])
     a = f(*args)
     b = f(*(x[perm] for x in args))
-    return all(bool(jnp.array_equal(x[perm], y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    return all(bool(jnp.array_equal(x[perm], y)) for x, y in pairs)
 
 
 def main(argv: list[str] | None = None) -> int:

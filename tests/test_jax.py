@@ -700,8 +700,8 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     # Solution.lam_box are the input box's multipliers: re-solving a problem from its own
     # solution with them (zb0) takes fewer iterations than with the box's duals restarted,
     # to the same solution (each ends at E_0 ≤ 1e-5: the controls in use agree to 1e-4, far
-    # below the issue's 0.02; 2e-5 apart, measured). A warm start that enters an obstacle ignores them: bit for
-    # bit the restarted solve. (Without the box duals' estimate, which gives a restarted
+    # below the issue's 0.02; 2e-5 apart, measured). A warm start that enters an obstacle
+    # ignores them: bit for bit the restarted solve. (Without the box duals' estimate, which gives a restarted
     # solve much of what they give: the test below.)
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
