@@ -661,8 +661,8 @@ def test_monotone_barrier_update_reaches_the_fixed_schedules_solutions_in_fewer_
     # member is frozen while the batch's others iterate: the member that ends first,
     # solved in a batch of its own copies (the same program), ends at the same iteration
     # with bit for bit the same solution.
-    # The default end, E_0 ≤ 1e-5, stops no later, within 1e-4 of
-    # the first control and 1e-6 of the cost (relative): what the last decade of E_0 moves.
+    # The default end, E_0 ≤ 1e-5, stops no later, within 1e-4 of the first control and
+    # 1e-6 of the cost (relative): what the last three decades of E_0 move.
     solve_batch = jax.jit(
         jax.vmap(jaxmpc.solve, in_axes=(None, None, 0, None, None, 0, None, None)), static_argnums=7
     )
@@ -701,8 +701,8 @@ def test_box_multipliers_warm_start_a_solve_unless_the_start_enters_an_obstacle(
     # solution with them (zb0) takes fewer iterations than with the box's duals restarted,
     # to the same solution (each ends at E_0 ≤ 1e-5: the controls in use agree to 1e-4, far
     # below the issue's 0.02; 2e-5 apart, measured). A warm start that enters an obstacle
-    # ignores them: bit for bit the restarted solve. (Without the box duals' estimate, which gives a restarted
-    # solve much of what they give: the test below.)
+    # ignores them: bit for bit the restarted solve. (Without the box duals' estimate,
+    # which gives a restarted solve much of what they give: the test below.)
     n = 8
     w, obs, goal = batched.weights(robot, 1.0), _obs(train), jnp.asarray(train.goal)
     opt = jaxmpc.Options(box_dual_estimate="off")

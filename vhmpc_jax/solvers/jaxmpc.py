@@ -387,7 +387,8 @@ def _position_hessian(f):
     """The Hessian of a function of a position (2,) in the stage model, forward over
     forward: 0.98 of the wall time of ``jax.hessian`` (forward over reverse, as before
     2026-12-24's seventh session) at batch 2000 (``experiments.pool_ab --variant
-    position_hessian``; docs/speed.md, "The clearances' Hessians")."""
+    position_hessian``; docs/speed.md, "The tolerance, the clearances' Hessians, and the
+    recursions with the lanes last")."""
     return jax.jacfwd(jax.jacfwd(f))
 
 
@@ -665,8 +666,8 @@ class Options(NamedTuple):
     # E_0 at which a solve ends: 1e-5 since 2026-12-24's seventh session (IPOPT's default
     # acceptable_tol, 1e-6, before; the released code sets IPOPT's to 1e-4), not its tol
     # (1e-8, which the reference's IPOPT solves use). Along the bench's closed loops the
-    # decade from 1e-8 to 1e-7 cost about one iteration in seven, the one from 1e-6 to 1e-5
-    # about one in thirty-seven; every fidelity figure stays far inside its target
+    # two decades from 1e-8 to 1e-6 cost about one iteration in seven, the one from 1e-6 to
+    # 1e-5 about one in thirty-seven; every fidelity figure stays far inside its target
     # (docs/jax.md, "Deviation: the tolerance"; 1e-4 does not). tol=1e-8 gives IPOPT's end.
     tol: float = 1e-5
     # the shift of the differentiated step at a solution (Options.differentiable, the
